@@ -1,0 +1,114 @@
+"""The IMU error model, defined once (the paper's eq. 1-2, generalised).
+
+For each sensor triad, in the IMU body frame, rows are sensor axes::
+
+    accel_out = K_a @ f + b_a + bi_a(t) + n_a
+    gyro_out  = K_g @ w + b_g + G @ f + bi_g(t) + n_g
+
+``f`` is the true specific force (m/s^2), ``w`` the true angular rate relative
+to inertial space (rad/s, Earth rate included). ``K = I + S + M``: the
+diagonal holds 1 + scale-factor error, the off-diagonal terms the
+misalignments (rad). ``G`` is the gyro g-sensitivity in (rad/s)/(m/s^2).
+``bi`` is the first-order Gauss-Markov bias instability (stationary sigma,
+correlation time) and ``n`` white noise with a one-sided, continuous-time
+density. The simulator applies the model forward; compensation applies the
+inverse (:func:`compensate`).
+
+Noise-density convention
+------------------------
+A white noise of one-sided power spectral density ``N**2`` sampled at ``fs``
+with its band limited to Nyquist has per-sample variance ``N**2 * fs / 2``;
+its Allan deviation is ``N / sqrt(2 * tau)`` and its random-walk coefficient
+(angle or velocity random walk, ``sigma(t) = ARW * sqrt(t)``) is ``N / sqrt(2)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def _vec(x) -> np.ndarray:
+    a = np.array(x, dtype=float).reshape(3)
+    a.setflags(write=False)
+    return a
+
+
+def _mat(x) -> np.ndarray:
+    a = np.array(x, dtype=float).reshape(3, 3)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Stochastic:
+    """Random errors of one triad, per axis, SI units.
+
+    ``bias_instability``: stationary 1-sigma of the Gauss-Markov bias;
+    ``correlation_time``: its time constant Tc, s; ``noise_density``: one-sided
+    white-noise density (rad/s/sqrt(Hz) or m/s^2/sqrt(Hz)); ``quantisation``:
+    output resolution (0 for none).
+    """
+
+    bias_instability: np.ndarray = field(default_factory=lambda: _vec(0))
+    correlation_time: np.ndarray = field(default_factory=lambda: _vec(1))
+    noise_density: np.ndarray = field(default_factory=lambda: _vec(0))
+    quantisation: np.ndarray = field(default_factory=lambda: _vec(0))
+
+    def __post_init__(self):
+        for name in ("bias_instability", "correlation_time", "noise_density", "quantisation"):
+            object.__setattr__(self, name, _vec(getattr(self, name)))
+        if np.any(self.correlation_time <= 0):
+            raise ValueError("correlation_time must be positive")
+
+    def white_sigma(self, rate_hz: float) -> np.ndarray:
+        """Per-sample standard deviation of the white noise at ``rate_hz``."""
+        return white_noise_sigma(self.noise_density, rate_hz)
+
+
+def white_noise_sigma(noise_density, rate_hz: float) -> np.ndarray:
+    """Per-sample sigma of white noise with one-sided density ``noise_density``
+    sampled at ``rate_hz`` (band limited to Nyquist): ``N * sqrt(fs / 2)``."""
+    return np.asarray(noise_density, dtype=float) * math.sqrt(rate_hz / 2.0)
+
+
+@dataclass(frozen=True, eq=False)
+class ImuErrorModel:
+    """Deterministic and stochastic errors of one IMU (body frame, SI)."""
+
+    accel_matrix: np.ndarray = field(default_factory=lambda: _mat(np.eye(3)))
+    accel_bias: np.ndarray = field(default_factory=lambda: _vec(0))
+    gyro_matrix: np.ndarray = field(default_factory=lambda: _mat(np.eye(3)))
+    gyro_bias: np.ndarray = field(default_factory=lambda: _vec(0))
+    g_sensitivity: np.ndarray = field(default_factory=lambda: _mat(np.zeros((3, 3))))
+    accel_stochastic: Stochastic = field(default_factory=Stochastic)
+    gyro_stochastic: Stochastic = field(default_factory=Stochastic)
+
+    def __post_init__(self):
+        for name in ("accel_matrix", "gyro_matrix", "g_sensitivity"):
+            object.__setattr__(self, name, _mat(getattr(self, name)))
+        for name in ("accel_bias", "gyro_bias"):
+            object.__setattr__(self, name, _vec(getattr(self, name)))
+
+    def deterministic_outputs(self, omega: np.ndarray, specific_force: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Forward model without random terms.
+
+        ``omega`` (N, 3) true angular rate, rad/s; ``specific_force`` (N, 3),
+        m/s^2; both body frame. Returns ``(gyro, accel)`` outputs, (N, 3) each.
+        """
+        gyro = omega @ self.gyro_matrix.T + specific_force @ self.g_sensitivity.T + self.gyro_bias
+        accel = specific_force @ self.accel_matrix.T + self.accel_bias
+        return gyro, accel
+
+
+def compensate(model: ImuErrorModel, gyro: np.ndarray, accel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Invert the deterministic model: estimated true ``(omega, specific_force)``
+    from raw outputs (N, 3) each, body frame, SI. Usable on blocks and on
+    single samples (shape (3,)) alike."""
+    specific_force = np.linalg.solve(model.accel_matrix, (np.asarray(accel) - model.accel_bias).T).T
+    omega = np.linalg.solve(
+        model.gyro_matrix, (np.asarray(gyro) - model.gyro_bias - specific_force @ model.g_sensitivity.T).T
+    ).T
+    return omega, specific_force

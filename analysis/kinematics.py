@@ -1,0 +1,118 @@
+"""Geometry of a rate table's axis chain and of the IMUs mounted on it.
+
+Frames
+------
+- base: fixed to the table's foundation; z is local Up; at heading 0 it is ENU.
+- frame i: carried by table axis i (axis 0 is the outermost). Axis i turns
+  frame i relative to frame i-1 about the unit vector ``axes[i]``, which has the
+  same coordinates in both frames. The innermost frame is the platform.
+- body: the IMU case frame as printed on the unit; the mount rotation takes
+  body coordinates to platform coordinates.
+
+All angles in rad, rates in rad/s, accelerations in rad/s^2. Functions take
+arrays of shape (N, n_axes) and return arrays over the same N samples.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+BASIS = {"x": np.array([1.0, 0.0, 0.0]), "y": np.array([0.0, 1.0, 0.0]), "z": np.array([0.0, 0.0, 1.0])}
+
+
+def wrap_angle(angle):
+    """Angle(s) wrapped to [-pi, pi), rad."""
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+def axis_vector(name: str) -> np.ndarray:
+    """Unit vector for ``'+x'``, ``'-y'``, ``'z'`` ... (sign optional)."""
+    name = name.strip()
+    sign = -1.0 if name.startswith("-") else 1.0
+    letter = name.lstrip("+-").lower()
+    if letter not in BASIS:
+        raise ValueError(f"expected an axis such as +x, -y or z, got {name!r}")
+    return sign * BASIS[letter]
+
+
+@dataclass(frozen=True, eq=False)
+class AxisChain:
+    """Table axes from the base outwards, and the base's heading.
+
+    ``axes`` (n, 3): unit rotation axis of each table axis in its parent frame.
+    ``heading``: azimuth of the base y axis clockwise from true North, rad.
+    """
+
+    names: tuple[str, ...]
+    axes: np.ndarray
+    heading: float = 0.0
+
+    @property
+    def n(self) -> int:
+        return len(self.names)
+
+    def base_to_enu(self) -> Rotation:
+        # A clockwise turn seen from above is a negative rotation about Up.
+        return Rotation.from_rotvec([0.0, 0.0, -self.heading])
+
+    def _axis_rotations(self, angles: np.ndarray) -> list[Rotation]:
+        angles = np.atleast_2d(angles)
+        return [Rotation.from_rotvec(angles[:, i, None] * self.axes[i]) for i in range(self.n)]
+
+    def platform_to_base(self, angles: np.ndarray) -> Rotation:
+        """Rotation taking platform coordinates to base coordinates."""
+        rotations = self._axis_rotations(angles)
+        result = rotations[0]
+        for r in rotations[1:]:
+            result = result * r
+        return result
+
+    def platform_to_enu(self, angles: np.ndarray) -> Rotation:
+        return self.base_to_enu() * self.platform_to_base(angles)
+
+    def axes_in_platform(self, angles: np.ndarray) -> np.ndarray:
+        """Direction of every table axis in platform coordinates, shape (N, n, 3)."""
+        rotations = self._axis_rotations(angles)
+        n_samples = len(rotations[0])
+        out = np.empty((n_samples, self.n, 3))
+        inner: Rotation | None = None  # product R_{i+1} ... R_n
+        for i in range(self.n - 1, -1, -1):
+            axis = np.repeat(self.axes[i][None, :], n_samples, axis=0)
+            out[:, i] = axis if inner is None else inner.inv().apply(axis)
+            inner = rotations[i] if inner is None else rotations[i] * inner
+        return out
+
+    def motion(self, angles: np.ndarray, rates: np.ndarray, accelerations: np.ndarray | None = None):
+        """Platform angular velocity and acceleration relative to the base.
+
+        Returns ``(omega, alpha)`` in platform coordinates, each (N, 3); ``alpha``
+        is None when ``accelerations`` is None. ``alpha`` is the time derivative
+        of the platform-frame components of ``omega``, which equals the
+        platform-frame components of the base-frame angular acceleration.
+        """
+        rates = np.atleast_2d(rates)
+        a = self.axes_in_platform(angles)
+        per_axis = a * rates[:, :, None]  # angular velocity contributed by each axis
+        omega = per_axis.sum(axis=1)
+        if accelerations is None:
+            return omega, None
+        accelerations = np.atleast_2d(accelerations)
+        alpha = (a * accelerations[:, :, None]).sum(axis=1)
+        # An axis fixed in frame i seen from the platform turns with -omega_{n/i},
+        # the angular velocity of the axes inside it.
+        inside = np.zeros_like(omega)
+        for i in range(self.n - 1, -1, -1):
+            alpha -= np.cross(inside, per_axis[:, i])
+            inside = inside + per_axis[:, i]
+        return omega, alpha
+
+
+def lever_arm_acceleration(omega: np.ndarray, alpha: np.ndarray, lever_arm: np.ndarray) -> np.ndarray:
+    """Acceleration of a point at ``lever_arm`` (platform frame, m, from the
+    intersection of the table axes) relative to the base, in platform
+    coordinates: alpha x r + omega x (omega x r), m/s^2."""
+    r = np.asarray(lever_arm, dtype=float)
+    return np.cross(alpha, r) + np.cross(omega, np.cross(omega, r))

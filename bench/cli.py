@@ -1,0 +1,218 @@
+"""The ``bench`` command line: run, plan, runs, show."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import secrets
+import signal
+import sys
+from pathlib import Path
+
+from bench import __version__
+from bench.errors import BenchError, PlanRefused
+from bench.plan import Plan, compile_plan
+from bench.procedure import load_procedure
+from bench.station import load_station
+
+log = logging.getLogger("bench")
+
+EXIT_OK, EXIT_ABORTED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(round(seconds))
+    h, rest = divmod(seconds, 3600)
+    m, s = divmod(rest, 60)
+    return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
+
+
+def _compile(args) -> Plan:
+    station = load_station(args.station)
+    return compile_plan(load_procedure(args.procedure), station)
+
+
+def _describe_step(step, axis_names) -> str:
+    if step.kind == "position":
+        angles = ", ".join(f"{n} {math.degrees(a):8.3f}" for n, a in zip(axis_names, step.targets))
+        return f"angles [{angles}] deg"
+    if step.kind == "rate":
+        text = f"{step.rate_axis} at {math.degrees(step.rate):8.3f} deg/s, ramp {math.degrees(step.acceleration):g} deg/s^2"
+        return text + (f", {step.revolutions} rev" if step.revolutions else "")
+    if step.kind == "wait":
+        return "hold"
+    return f"prompt: {step.message}" + (" (fixture change)" if step.fixture else "")
+
+
+def cmd_plan(args) -> int:
+    plan = _compile(args)
+    names = plan.station.table.axis_names
+    print(f"procedure {plan.procedure.name} ({plan.procedure.path}) on station {plan.station.name} ({plan.station.path})")
+    print(f"{'#':>4}  {'start':>9}  {'length':>8}  {'record':>8}  {'kind':<8}  {'name':<28}  command")
+    for s in plan.steps:
+        print(f"{s.index:>4}  {_duration(s.estimated_start):>9}  {s.estimated_duration:7.1f}s  {s.record:7.1f}s  {s.kind:<8}  "
+              f"{s.name[:28]:<28}  {_describe_step(s, names)}")
+    print(f"{len(plan.steps)} steps, estimated duration {_duration(plan.estimated_duration)} "
+          f"({plan.estimated_duration:.0f} s)")
+    if plan.violations:
+        print(f"\n{len(plan.violations)} limit violation(s); this procedure will not run on this station:")
+        for v in plan.violations:
+            print(f"  {v}")
+        return EXIT_USAGE
+    print("no limit violations")
+    return EXIT_OK
+
+
+def _terminate(signum, frame):
+    from bench.sequencer import Interrupted
+
+    raise Interrupted(f"stopped by signal {signal.Signals(signum).name}")
+
+
+def cmd_run(args) -> int:
+    from bench.assembly import build_station, clock_for
+    from bench.operator import AutoOperator, TerminalOperator
+    from bench.progress import Progress
+    from bench.runstore import RunMeta, RunWriter, new_run_id
+    from bench.sequencer import Sequencer
+
+    plan = _compile(args)
+    if not plan.ok:
+        raise PlanRefused(list(plan.violations))
+    config = plan.station
+    if args.dut:
+        if len(args.dut) != len(config.imus):
+            raise BenchError(f"--dut was given {len(args.dut)} time(s); station {config.name} has {len(config.imus)} IMU(s)")
+        from dataclasses import replace
+
+        config = replace(config, imus=tuple(replace(imu, serial=s) for imu, s in zip(config.imus, args.dut)))
+        plan = replace(plan, station=config)
+    simulated = config.simulated
+    has_prompts = any(s.kind == "prompt" for s in plan.steps)
+    if not simulated and has_prompts and not args.yes and not sys.stdin.isatty():
+        raise BenchError("the procedure has prompts but there is no terminal to answer them; use --yes to answer them automatically")
+    operator = AutoOperator() if simulated or args.yes else TerminalOperator()
+    seed = args.seed if args.seed is not None else secrets.randbits(63)
+    run_id = new_run_id()
+    path = Path(args.out) / f"{run_id}.h5"
+    station = build_station(config, seed, clock_for(config))
+    meta = RunMeta(run_id, "sim" if simulated else "hardware", __version__, args.operator or "", seed)
+    writer = RunWriter(path, plan, meta)
+    progress = Progress(len(plan.steps), plan.estimated_duration, enabled=not args.quiet)
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        result = Sequencer(plan, station, writer, operator, progress).run()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        station.close()
+    print(f"run {run_id}: {result.status}, {result.steps_completed}/{len(plan.steps)} steps -> {path}")
+    if result.status != "complete":
+        print(f"reason: {result.reason}", file=sys.stderr)
+        return EXIT_INTERRUPTED if "Ctrl-C" in result.reason else EXIT_ABORTED
+    return EXIT_OK
+
+
+def cmd_runs(args) -> int:
+    from bench.runstore import read_run_info
+
+    folder = Path(args.dir)
+    files = sorted(folder.glob("*.h5")) if folder.is_dir() else []
+    if not files:
+        print(f"no run files in {folder}")
+        return EXIT_OK
+    print(f"{'run id':<26}  {'status':<11}  {'mode':<8}  {'procedure':<14}  {'steps':>9}  {'started (UTC)':<24}  file")
+    for f in files:
+        try:
+            info = read_run_info(f)
+        except BenchError as exc:
+            print(f"{'?':<26}  {'unreadable':<11}  {'':<8}  {'':<14}  {'':>9}  {'':<24}  {f} ({exc})")
+            continue
+        a = info.attrs
+        steps = f"{a['steps_completed']}/{a['steps_planned']}"
+        print(f"{a['run_id']:<26}  {info.shown_status:<11}  {a['mode']:<8}  {a['procedure_name'][:14]:<14}  {steps:>9}  "
+              f"{a['started_utc']:<24}  {f}")
+    return EXIT_OK
+
+
+def cmd_show(args) -> int:
+    from bench.runstore import read_run_info
+
+    info = read_run_info(args.run)
+    a = info.attrs
+    print(f"run        {a['run_id']}  ({info.path})")
+    print(f"status     {info.shown_status}" + (f": {a['abort_reason']}" if a.get("abort_reason") else ""))
+    print(f"mode       {a['mode']}   software {a['software_version']}   seed {a['seed']}")
+    print(f"procedure  {a['procedure_name']}  {a['procedure_path']}  sha256 {a['procedure_sha256'][:16]}...")
+    print(f"station    {a['station_name']}  {a['station_path']}  sha256 {a['station_sha256'][:16]}...")
+    print(f"operator   {a['operator'] or '-'}")
+    print(f"times      created {a['created_utc']}  started {a['started_utc']}  ended {a['ended_utc'] or '-'}")
+    print(f"table      stopped at the end: {a.get('table_stopped', '?')}")
+    for name, imu in info.imus.items():
+        total = sum(s.samples.get(name, 0) for s in info.steps)
+        print(f"imu        {name}: serial {imu['serial']}, {imu['backend']}, {imu['sample_rate_hz']:g} Hz, {total} samples")
+    kinds: dict[str, int] = {}
+    for s in info.steps:
+        kinds[s.kind] = kinds.get(s.kind, 0) + 1
+    print(f"steps      {len(info.steps)} stored of {a['steps_planned']} planned ("
+          + ", ".join(f"{n} {k}" for k, n in kinds.items()) + ")")
+    if info.steps:
+        span = max(s.t_end for s in info.steps if s.t_end == s.t_end) if any(s.t_end == s.t_end for s in info.steps) else 0.0
+        print(f"duration   {_duration(span)} of run time")
+    if args.steps:
+        for s in info.steps:
+            rec = s.record_end - s.record_start if s.record_start == s.record_start else 0.0
+            print(f"  {s.index:>4} {s.kind:<8} {s.status:<10} {s.name[:36]:<36} t {s.t_start:9.2f}-{s.t_end:9.2f} s  "
+                  f"record {rec:7.2f} s  samples {sum(s.samples.values())}")
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="bench", description="Rate-table test bench for IMU calibration and acceptance.")
+    p.add_argument("--version", action="version", version=f"bench {__version__}")
+    p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run a procedure on the station (the built-in simulated bench by default)")
+    run.add_argument("procedure", help="procedure YAML file")
+    run.add_argument("--station", help="station YAML file (default: the built-in simulated station)")
+    run.add_argument("--out", default="runs", help="folder for the run file (default: ./runs)")
+    run.add_argument("--seed", type=int, help="seed of the simulated devices (default: random, stored in the run)")
+    run.add_argument("--operator", help="operator name stored with the run")
+    run.add_argument("--dut", action="append", help="DUT serial number, once per IMU in station order")
+    run.add_argument("--yes", action="store_true", help="answer prompts automatically on hardware")
+    run.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    run.set_defaults(func=cmd_run)
+
+    plan = sub.add_parser("plan", help="show the expanded steps, duration and limit violations; moves nothing")
+    plan.add_argument("procedure")
+    plan.add_argument("--station", help="station YAML file (default: the built-in simulated station)")
+    plan.set_defaults(func=cmd_plan)
+
+    runs = sub.add_parser("runs", help="list stored runs with their status")
+    runs.add_argument("dir", nargs="?", default="runs")
+    runs.set_defaults(func=cmd_runs)
+
+    show = sub.add_parser("show", help="summarise one stored run")
+    show.add_argument("run")
+    show.add_argument("--steps", action="store_true", help="list every step")
+    show.set_defaults(func=cmd_show)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s",
+                        stream=sys.stderr)
+    try:
+        return args.func(args)
+    except BenchError as exc:
+        print(f"bench: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("bench: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,51 @@
+"""Bench clocks: seconds since the run started.
+
+Hardware runs on :class:`RealClock`. The in-process simulation runs on
+:class:`VirtualClock`, whose ``sleep`` only advances the time, so that a
+45-minute procedure simulates in seconds; simulated devices read the same
+clock, so every device agrees on what "now" is.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Protocol
+
+
+class Clock(Protocol):
+    virtual: bool
+    tick: float  # how long the sequencer sleeps between polls, s
+
+    def now(self) -> float: ...
+
+    def sleep(self, seconds: float) -> None: ...
+
+
+class RealClock:
+    virtual = False
+
+    def __init__(self, tick: float = 0.05):
+        self.tick = tick
+        self._t0 = time.monotonic()
+
+    def now(self) -> float:
+        return time.monotonic() - self._t0
+
+    def sleep(self, seconds: float) -> None:
+        if seconds > 0:
+            time.sleep(seconds)
+
+
+class VirtualClock:
+    virtual = True
+
+    def __init__(self, tick: float = 1.0):
+        self.tick = tick
+        self._now = 0.0
+
+    def now(self) -> float:
+        return self._now
+
+    def sleep(self, seconds: float) -> None:
+        if seconds > 0:
+            self._now += seconds

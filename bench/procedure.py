@@ -1,0 +1,465 @@
+"""Procedure files: parsing, defaults, includes and sweep/repeat expansion.
+
+:func:`load_procedure` turns a procedure YAML into a flat tuple of
+:class:`StepSpec`, every field checked and converted to SI, every step knowing
+the file and line it came from. Nothing here knows the station; resolving
+attitudes and checking limits is :mod:`bench.plan`'s job. The format is
+documented in ``docs/procedures.md``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from bench import units as u
+from bench.errors import ConfigError
+from bench.schema import read_axis, read_rotation
+from bench.yamlfile import Node, load_file
+
+STEP_KINDS = ("position", "rate", "wait", "prompt")
+CONSTRUCTS = ("sweep", "repeat", "include")
+
+_SETTLE_FIELDS = ["tolerance", "time", "timeout"]
+_FIELDS = {
+    "position": ["name", "tags", "angles", "attitude", "settle", "record"],
+    "rate": ["name", "tags", "axis", "about", "imu", "rate", "acceleration", "settle", "record", "revolutions", "whole_revolutions"],
+    "wait": ["name", "tags", "duration"],
+    "prompt": ["name", "tags", "message", "fixture"],
+}
+_DEFAULTABLE = {
+    "position": ["settle", "record"],
+    "rate": ["acceleration", "settle", "record", "revolutions", "whole_revolutions"],
+}
+# Built-in defaults, used where neither the step nor any defaults block says.
+POSITION_SETTLE_TOLERANCE = math.radians(0.01)
+RATE_SETTLE_TOLERANCE = math.radians(0.05)
+SETTLE_TIME = 1.0
+
+
+@dataclass(frozen=True, eq=False)
+class Attitude:
+    """An IMU attitude: body axis ``up`` pointing up, the body then turned by
+    ``tilt`` about its own axis ``tilt_about``, then by ``turn`` about the local
+    vertical (right-hand, i.e. counter-clockwise seen from above). ``turn`` None
+    leaves the azimuth free for the table to choose."""
+
+    up: np.ndarray
+    tilt_about: np.ndarray | None
+    tilt: float
+    turn: float | None
+    imu: str | None
+    text: str
+
+    def reference_axis(self) -> np.ndarray:
+        """The body axis that points along the base x axis before tilt and turn."""
+        if self.tilt_about is not None:
+            return self.tilt_about
+        i = int(np.argmax(np.abs(self.up)))
+        return np.eye(3)[(i + 1) % 3]
+
+    def body_to_level(self, turn: float = 0.0) -> Rotation:
+        """Rotation from body to the level base frame (z up) for a given turn."""
+        ref = self.reference_axis()
+        level = Rotation.from_matrix(np.vstack([ref, np.cross(self.up, ref), self.up]))
+        if self.tilt_about is not None:
+            level = level * Rotation.from_rotvec(self.tilt_about * self.tilt)
+        return Rotation.from_rotvec([0.0, 0.0, turn]) * level
+
+
+@dataclass(frozen=True, eq=False)
+class StepSpec:
+    """One step as written, SI units, before it meets a station."""
+
+    kind: str
+    name: str
+    tags: tuple[str, ...]
+    node: Node  # where it was written, for errors found later
+    angles: dict[str, float] | None = None
+    attitude: Attitude | None = None
+    axis: str | None = None
+    about: np.ndarray | None = None
+    about_text: str | None = None
+    imu: str | None = None
+    rate: float | None = None
+    acceleration: float | None = None
+    settle_tolerance: float | None = None
+    settle_time: float = SETTLE_TIME
+    settle_timeout: float | None = None
+    record: float = 0.0
+    revolutions: int | None = None
+    whole_revolutions: bool = False
+    message: str | None = None
+    fixture: tuple[str | None, Rotation] | None = None
+
+    @property
+    def where(self) -> str:
+        return f"{self.node.file}:{self.node.line}"
+
+
+@dataclass(frozen=True)
+class SourceFile:
+    path: str
+    text: str
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.text.encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class Procedure:
+    name: str
+    description: str
+    steps: tuple[StepSpec, ...]
+    files: tuple[SourceFile, ...]  # the procedure file first, then every included file
+
+    @property
+    def path(self) -> str:
+        return self.files[0].path
+
+    @property
+    def text(self) -> str:
+        return self.files[0].text
+
+    @property
+    def sha256(self) -> str:
+        """SHA-256 over every file the procedure is made of, in load order."""
+        h = hashlib.sha256()
+        for f in self.files:
+            h.update(f.text.encode())
+        return h.hexdigest()
+
+
+@dataclass
+class _Context:
+    defaults: dict[str, dict[str, Node]]
+    tags: tuple[str, ...]
+    stack: tuple[str, ...]  # files being included, to catch cycles
+    files: list[SourceFile] = field(default_factory=list)
+
+
+def load_procedure(path: str | Path) -> Procedure:
+    """Read, validate and expand a procedure file (raises ConfigError)."""
+    path = Path(path)
+    root, text = load_file(path)
+    ctx = _Context({}, (), (str(path.resolve()),))
+    ctx.files.append(SourceFile(str(path), text))
+    name, description, steps = _procedure(root, path, ctx)
+    if not steps:
+        raise root.error("the procedure has no steps")
+    return Procedure(name, description, tuple(steps), tuple(ctx.files))
+
+
+def _procedure(root: Node, path: Path, ctx: _Context, overrides: Node | None = None) -> tuple[str, str, list[StepSpec]]:
+    """One procedure file; ``overrides`` are an including site's defaults,
+    which win over the file's own."""
+    root.mapping(["procedure", "description", "tags", "defaults", "steps"], required=["procedure", "steps"])
+    name = root["procedure"].text()
+    description = root["description"].text() if "description" in root else ""
+    tags = ctx.tags + (_tags(root["tags"]) if "tags" in root else ())
+    defaults = _defaults(root["defaults"], ctx.defaults) if "defaults" in root else ctx.defaults
+    if overrides is not None:
+        defaults = _defaults(overrides, defaults)
+    return name, description, _steps(root["steps"], path, _Context(defaults, tags, ctx.stack, ctx.files))
+
+
+def _tags(node: Node) -> tuple[str, ...]:
+    if node.is_sequence():
+        return tuple(n.text() for n in node.seq())
+    return (node.text(),)
+
+
+def _defaults(node: Node, parent: dict[str, dict[str, Node]]) -> dict[str, dict[str, Node]]:
+    node.mapping(list(_DEFAULTABLE))
+    merged = {kind: dict(values) for kind, values in parent.items()}
+    for kind, block in node.items():
+        block.mapping(_DEFAULTABLE[kind])
+        target = merged.setdefault(kind, {})
+        for key, value in block.items():
+            if key == "settle":
+                value.mapping(_SETTLE_FIELDS)
+                for sub, subvalue in value.items():
+                    target[f"settle.{sub}"] = subvalue
+            else:
+                target[key] = value
+    return merged
+
+
+def _steps(node: Node, path: Path, ctx: _Context) -> list[StepSpec]:
+    out: list[StepSpec] = []
+    for item in node.seq():
+        if not item.is_mapping() or len(item.value) != 1:
+            raise item.error(f"each step is a mapping with one key, one of {', '.join(STEP_KINDS + CONSTRUCTS)}")
+        (kind,) = item.value.keys()
+        item.mapping(STEP_KINDS + CONSTRUCTS)
+        body = item[kind]
+        if kind == "sweep":
+            out += _sweep(body, path, ctx)
+        elif kind == "repeat":
+            out += _repeat(body, path, ctx)
+        elif kind == "include":
+            out += _include(body, path, ctx)
+        else:
+            out.append(_step(kind, body, ctx))
+    return out
+
+
+def _sweep(node: Node, path: Path, ctx: _Context) -> list[StepSpec]:
+    node.mapping(["variable", "values", "both_signs", "steps"], required=["variable", "values", "steps"])
+    var = _variable_name(node["variable"])
+    values = _values(node["values"])
+    if "both_signs" in node and node["both_signs"].boolean():
+        values = values + [u.Quantity(-q.value, q.dim, q.text[1:] if q.text.startswith("-") else "-" + q.text) for q in values]
+    out: list[StepSpec] = []
+    for q in values:
+        out += _steps(node["steps"].with_env({var: q}), path, ctx)
+    return out
+
+
+def _repeat(node: Node, path: Path, ctx: _Context) -> list[StepSpec]:
+    node.mapping(["count", "variable", "steps"], required=["count", "steps"])
+    count = int(node["count"].number(integer=True, minimum=1))
+    var = _variable_name(node["variable"]) if "variable" in node else None
+    out: list[StepSpec] = []
+    for i in range(1, count + 1):
+        steps = node["steps"].with_env({var: u.Quantity(float(i), u.DIMENSIONLESS, str(i))}) if var else node["steps"]
+        out += _steps(steps, path, ctx)
+    return out
+
+
+def _include(node: Node, path: Path, ctx: _Context) -> list[StepSpec]:
+    if node.is_mapping():
+        node.mapping(["file", "defaults"], required=["file"])
+        file_node, overrides = node["file"], node.get("defaults")
+    else:
+        file_node, overrides = node, None
+    target = (path.parent / file_node.text()).resolve()
+    if str(target) in ctx.stack:
+        raise file_node.error(f"{file_node.text()} includes itself (through {' -> '.join(Path(s).name for s in ctx.stack)})")
+    root, text = _load_included(target, file_node)
+    ctx.files.append(SourceFile(str(target), text))
+    inner = _Context(ctx.defaults, ctx.tags, ctx.stack + (str(target),), ctx.files)
+    return _procedure(root, target, inner, overrides)[2]
+
+
+def _load_included(target: Path, where: Node) -> tuple[Node, str]:
+    try:
+        return load_file(target)
+    except ConfigError as exc:
+        if exc.message == "no such file":
+            raise where.error(f"included file {target} does not exist") from None
+        raise
+
+
+def _variable_name(node: Node) -> str:
+    name = node.text()
+    if not name.isidentifier():
+        raise node.error(f"a variable name is letters, digits and '_', got {name!r}")
+    return name
+
+
+def _values(node: Node) -> list[u.Quantity]:
+    if node.is_sequence():
+        items = node.seq(min_items=1)
+        values = [_any(i) for i in items]
+        for i, q in zip(items, values):
+            if q.dim != values[0].dim:
+                raise i.error(f"all values of a sweep must have the same kind of unit as {values[0].text!r}")
+        return values
+    node.mapping(["from", "to", "step", "count"], required=["from", "to"])
+    start, stop = _any(node["from"]), _any(node["to"])
+    if stop.dim != start.dim:
+        raise node["to"].error(f"'to' must have the same kind of unit as 'from' ({start.text!r})")
+    unit = start.text.split(None, 1)[1] if " " in start.text else ""
+    factor = (u.parse_any(f"1 {unit}").value if unit else 1.0) or 1.0
+    if ("step" in node) == ("count" in node):
+        raise node.error("give exactly one of 'step' or 'count'")
+    if "step" in node:
+        step = node["step"].quantity(start.dim).value
+        if step == 0 or (stop.value - start.value) * step < 0:
+            raise node["step"].error("the step must be non-zero and go from 'from' towards 'to'")
+        n = int(math.floor((stop.value - start.value) / step + 1e-9)) + 1
+        raw = [start.value + i * step for i in range(n)]
+    else:
+        n = int(node["count"].number(integer=True, minimum=1))
+        raw = list(np.linspace(start.value, stop.value, n)) if n > 1 else [start.value]
+    if len(raw) > 100_000:
+        raise node.error(f"the sweep expands to {len(raw)} values; that is surely a mistake")
+    return [u.Quantity(v, start.dim, f"{v / factor:.10g} {unit}".strip()) for v in raw]
+
+
+def _any(node: Node) -> u.Quantity:
+    value = node.value
+    if isinstance(value, u.Quantity):
+        return value
+    try:
+        return u.parse_any(value)
+    except u.UnitError as exc:
+        raise node.error(str(exc)) from None
+
+
+def _lookup(step: Node, ctx: _Context, kind: str, key: str) -> Node | None:
+    """A field from the step, else from the defaults in scope."""
+    node: Node | None = step
+    for part in key.split("."):
+        if node is None or not node.is_mapping() or part not in node:
+            node = None
+            break
+        node = node[part]
+    if node is not None:
+        return node
+    default = ctx.defaults.get(kind, {}).get(key)
+    return default.with_env(step.env) if default is not None else None
+
+
+def _step(kind: str, node: Node, ctx: _Context) -> StepSpec:
+    if kind == "wait" and not node.is_mapping():
+        node = Node({"duration": node.raw}, node.file, node.line, node.field, node.env)
+    node.mapping(_FIELDS[kind])
+    if "settle" in node:
+        node["settle"].mapping(_SETTLE_FIELDS)
+    tags = ctx.tags + (_tags(node["tags"]) if "tags" in node else ())
+    common: dict[str, Any] = {"kind": kind, "tags": tags, "node": node}
+    if kind == "position":
+        return _position(node, ctx, common)
+    if kind == "rate":
+        return _rate(node, ctx, common)
+    if kind == "wait":
+        duration = node["duration"].si(u.TIME)
+        if duration <= 0:
+            raise node["duration"].error("a wait lasts a positive time")
+        name = node["name"].text() if "name" in node else f"wait {node['duration'].text()}"
+        return StepSpec(name=name, record=duration, **common)
+    node.mapping(_FIELDS["prompt"], required=["message"])
+    fixture = None
+    if "fixture" in node:
+        fx = node["fixture"].mapping(["imu", "mount"], required=["mount"])
+        fixture = (fx["imu"].text() if "imu" in fx else None, read_rotation(fx["mount"]))
+    message = node["message"].text()
+    name = node["name"].text() if "name" in node else "prompt"
+    return StepSpec(name=name, message=message, fixture=fixture, **common)
+
+
+def _settle(node: Node, ctx: _Context, kind: str, tolerance_dim: u.Dim, default_tolerance: float) -> dict[str, Any]:
+    def get(key: str, dim: u.Dim, default):
+        found = _lookup(node, ctx, kind, f"settle.{key}")
+        if found is None:
+            return default
+        value = found.si(dim)
+        if value < 0 or (key != "time" and value == 0):
+            raise found.error(f"settle {key} must be positive")
+        return value
+
+    return {
+        "settle_tolerance": get("tolerance", tolerance_dim, default_tolerance),
+        "settle_time": get("time", u.TIME, SETTLE_TIME),
+        "settle_timeout": get("timeout", u.TIME, None),
+    }
+
+
+def _record(node: Node, ctx: _Context, kind: str) -> float:
+    found = _lookup(node, ctx, kind, "record")
+    if found is None:
+        return 0.0
+    value = found.si(u.TIME)
+    if value < 0:
+        raise found.error("a record duration cannot be negative")
+    return value
+
+
+def _position(node: Node, ctx: _Context, common: dict[str, Any]) -> StepSpec:
+    if ("angles" in node) == ("attitude" in node):
+        raise node.error("a position step gives exactly one of 'angles' (table axis angles) or 'attitude' (IMU attitude)")
+    angles = attitude = None
+    if "angles" in node:
+        angles = {name: value.si(u.ANGLE) for name, value in node["angles"].items()}
+        if not angles:
+            raise node["angles"].error("name at least one table axis and its angle")
+        label = ", ".join(f"{k} {v.text()}" for k, v in node["angles"].items())
+    else:
+        attitude = _attitude(node["attitude"])
+        label = attitude.text
+    name = node["name"].text() if "name" in node else f"position {label}"
+    return StepSpec(
+        name=name,
+        angles=angles,
+        attitude=attitude,
+        record=_record(node, ctx, "position"),
+        **_settle(node, ctx, "position", u.ANGLE, POSITION_SETTLE_TOLERANCE),
+        **common,
+    )
+
+
+def _attitude(node: Node) -> Attitude:
+    node.mapping(["imu", "up", "tilt_about", "tilt", "turn"], required=["up"])
+    up = read_axis(node["up"])
+    tilt_about = read_axis(node["tilt_about"]) if "tilt_about" in node else None
+    if tilt_about is not None and abs(np.dot(up, tilt_about)) > 0.5:
+        raise node["tilt_about"].error("the tilt axis must be perpendicular to the 'up' axis")
+    if ("tilt" in node) != (tilt_about is not None):
+        raise node.error("'tilt' and 'tilt_about' go together")
+    tilt = node["tilt"].si(u.ANGLE) if "tilt" in node else 0.0
+    turn = node["turn"].si(u.ANGLE) if "turn" in node else None
+    parts = [f"{node['up'].text()} up"]
+    if tilt_about is not None:
+        parts.append(f"tilted {node['tilt'].text()} about {node['tilt_about'].text()}")
+    if turn is not None:
+        parts.append(f"turned {node['turn'].text()}")
+    imu = node["imu"].text() if "imu" in node else None
+    return Attitude(up, tilt_about, tilt, turn, imu, ", ".join(parts))
+
+
+def _rate(node: Node, ctx: _Context, common: dict[str, Any]) -> StepSpec:
+    node.mapping(_FIELDS["rate"], required=["rate"])
+    if ("axis" in node) == ("about" in node):
+        raise node.error("a rate step gives exactly one of 'axis' (a table axis) or 'about' (an IMU axis such as +x)")
+    rate = node["rate"].si(u.RATE)
+    acceleration = None
+    found = _lookup(node, ctx, "rate", "acceleration")
+    if found is not None:
+        acceleration = found.si(u.ANGULAR_ACCELERATION)
+        if acceleration <= 0:
+            raise found.error("the ramp acceleration must be positive")
+    revolutions = None
+    found = _lookup(node, ctx, "rate", "revolutions")
+    if found is not None:
+        revolutions = int(found.number(integer=True, minimum=1))
+    whole = _lookup(node, ctx, "rate", "whole_revolutions")
+    whole_revolutions = whole.boolean() if whole is not None else False
+    record = _record(node, ctx, "rate")
+    if revolutions is not None and "record" in node:
+        raise node.error("give 'record' (a duration) or 'revolutions' (a count), not both")
+    if revolutions is not None or whole_revolutions:
+        if rate == 0:
+            raise node["rate"].error("revolutions need a non-zero rate")
+    if revolutions is not None:
+        record = revolutions * 2 * math.pi / abs(rate)
+    elif whole_revolutions and record > 0:
+        turns = math.ceil(record * abs(rate) / (2 * math.pi) - 1e-9)
+        revolutions = turns
+        record = turns * 2 * math.pi / abs(rate)
+    axis = node["axis"].text() if "axis" in node else None
+    about = read_axis(node["about"]) if "about" in node else None
+    about_text = node["about"].text() if "about" in node else None
+    name = node["name"].text() if "name" in node else f"rate {node['rate'].text()} about {about_text or axis}"
+    return StepSpec(
+        name=name,
+        axis=axis,
+        about=about,
+        about_text=about_text,
+        imu=node["imu"].text() if "imu" in node else None,
+        rate=rate,
+        acceleration=acceleration,
+        record=record,
+        revolutions=revolutions,
+        whole_revolutions=whole_revolutions,
+        **_settle(node, ctx, "rate", u.RATE, RATE_SETTLE_TOLERANCE),
+        **common,
+    )

@@ -1,0 +1,61 @@
+"""Progress of a run on the terminal: a bar with the step and an ETA when the
+output is a terminal, one log line per step otherwise."""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+
+log = logging.getLogger("bench")
+
+
+def _clock(seconds: float) -> str:
+    seconds = max(0, int(round(seconds)))
+    h, rest = divmod(seconds, 3600)
+    m, s = divmod(rest, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+
+class Progress:
+    """``estimated`` is the plan's duration in run time (s)."""
+
+    def __init__(self, n_steps: int, estimated: float, stream=None, enabled: bool = True):
+        self.n_steps = n_steps
+        self.estimated = max(estimated, 1e-9)
+        self.stream = stream or sys.stderr
+        self.bar = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.enabled = enabled
+        self.wall0 = time.monotonic()
+        self._last_draw = 0.0
+        self.step_label = ""
+        self.done_before = 0.0  # estimated run time of the steps already finished
+
+    def step(self, index: int, name: str, estimated_start: float) -> None:
+        self.step_label = f"step {index + 1}/{self.n_steps} {name}"
+        self.done_before = estimated_start
+        if self.enabled and not self.bar:
+            log.info("%s", self.step_label)
+
+    def update(self, run_time_in_step: float, estimated_step: float) -> None:
+        if not self.bar:
+            return
+        now = time.monotonic()
+        if now - self._last_draw < 0.1:
+            return
+        self._last_draw = now
+        done = min(self.done_before + min(run_time_in_step, estimated_step), self.estimated)
+        fraction = done / self.estimated
+        wall = now - self.wall0
+        eta = wall / fraction * (1 - fraction) if fraction > 0.001 else float("nan")
+        width = 24
+        filled = int(round(fraction * width))
+        eta_text = _clock(eta) if eta == eta else "--:--"
+        line = f"\r[{'#' * filled}{'.' * (width - filled)}] {fraction:4.0%} {self.step_label[:48]:<48} ETA {eta_text}"
+        self.stream.write(line)
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.bar:
+            self.stream.write("\n")
+            self.stream.flush()

@@ -1,0 +1,323 @@
+"""Run files: the only module that knows HDF5.
+
+A run file holds one execution of a plan: the procedure and station text, the
+expanded plan, the station geometry, and one group per executed step with every
+IMU's samples and the table state. It is written step by step and flushed as it
+goes; the layout is documented in ``docs/run-format.md`` and is a contract.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import uuid
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from bench.errors import RunFileError
+from bench.plan import Plan, PlanStep
+from drivers.imu.protocol import ImuSamples
+from drivers.table.protocol import TableStates
+
+FORMAT = "bench-run"
+FORMAT_VERSION = 1
+STATUSES = ("running", "complete", "aborted", "failed")
+FLUSH_SECONDS = 5.0  # buffered data older than this is written and flushed
+_STR = h5py.string_dtype()
+
+
+def utc_now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+def new_run_id() -> str:
+    """Sortable and unique: UTC time of creation plus a random suffix."""
+    return datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ") + "-" + uuid.uuid4().hex[:8]
+
+
+@dataclass(frozen=True)
+class RunMeta:
+    run_id: str
+    mode: str  # sim | hardware | replay
+    software_version: str
+    operator: str = ""
+    seed: int | None = None
+
+
+class _Series:
+    """Buffered appends to a group of resizable datasets sharing their first axis."""
+
+    def __init__(self, group: h5py.Group, columns: dict[str, tuple[tuple[int, ...], np.dtype, str]], chunk_rows: int):
+        self.group = group
+        self.buffers: dict[str, list[np.ndarray]] = {name: [] for name in columns}
+        for name, (shape, dtype, unit) in columns.items():
+            ds = group.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype, chunks=(chunk_rows, *shape))
+            ds.attrs["unit"] = unit
+        self.pending = 0
+        self.rows = 0
+
+    def add(self, **arrays: np.ndarray) -> None:
+        for name, array in arrays.items():
+            self.buffers[name].append(array)
+        self.pending += len(next(iter(arrays.values())))
+
+    def write(self) -> None:
+        if not self.pending:
+            return
+        for name, parts in self.buffers.items():
+            data = np.concatenate(parts)
+            ds = self.group[name]
+            ds.resize(self.rows + len(data), axis=0)
+            ds[self.rows :] = data
+            parts.clear()
+        self.rows += self.pending
+        self.pending = 0
+
+
+class StepWriter:
+    """Writes one step's group; data are buffered and written every
+    ``FLUSH_SECONDS`` of samples and when the step ends."""
+
+    def __init__(self, run: "RunWriter", step: PlanStep, mounts: dict[str, np.ndarray]):
+        self.run = run
+        self.group = run.file["steps"].create_group(f"{step.index:04d}")
+        g = self.group
+        g.attrs.update(
+            index=step.index, kind=step.kind, name=step.name, tags=json.dumps(list(step.tags)), source=step.source,
+            command=step.command_json(run.axis_names), status="running", t_start=math.nan, t_end=math.nan,
+            record_start=math.nan, record_end=math.nan, estimated_duration=step.estimated_duration,
+        )
+        n_axes = len(run.axis_names)
+        self.table = _Series(
+            g.create_group("table"),
+            {"time": ((), np.float64, "s"), "angle": ((n_axes,), np.float64, "rad"),
+             "rate": ((n_axes,), np.float64, "rad/s"), "flags": ((n_axes,), np.uint16, "AxisFlag bits")},
+            chunk_rows=1024,
+        )
+        self.imus: dict[str, _Series] = {}
+        for name, rate in run.imu_rates.items():
+            ig = g.require_group("imu").create_group(name)
+            self.imus[name] = _Series(
+                ig,
+                {"time": ((), np.float64, "s"), "counter": ((), np.int64, "1"), "gyro": ((3,), np.float64, "rad/s"),
+                 "accel": ((3,), np.float64, "m/s^2"), "temperature": ((), np.float32, "degC"),
+                 "status": ((), np.uint16, "device status bits, 0 = ok")},
+                chunk_rows=8192,
+            )
+            ig.attrs.update(sample_rate_hz=rate, mount=mounts[name])
+        self._flush_rows = {name: int(FLUSH_SECONDS * rate) for name, rate in run.imu_rates.items()}
+        run.file.flush()
+
+    def set(self, **attrs) -> None:
+        self.group.attrs.update(attrs)
+
+    def add_table(self, states: TableStates) -> None:
+        if len(states):
+            self.table.add(time=states.time, angle=states.angle, rate=states.rate, flags=states.flags)
+
+    def add_imu(self, name: str, samples: ImuSamples) -> None:
+        if len(samples):
+            self.imus[name].add(
+                time=samples.time, counter=samples.counter, gyro=samples.gyro, accel=samples.accel,
+                temperature=samples.temperature.astype(np.float32), status=samples.status,
+            )
+            if self.imus[name].pending >= self._flush_rows[name]:
+                self.flush()
+
+    def flush(self) -> None:
+        self.table.write()
+        for series in self.imus.values():
+            series.write()
+        self.run.file.flush()
+
+    def finish(self, status: str, **attrs) -> None:
+        """Write what is buffered, then mark the step (``complete`` last, so a
+        step that says complete holds all its data)."""
+        self.flush()
+        for name, series in self.imus.items():
+            self.group["imu"][name].attrs["n_samples"] = series.rows
+        self.group["table"].attrs["n_samples"] = self.table.rows
+        self.group.attrs.update(attrs)
+        self.group.attrs["status"] = status
+        self.run.file.flush()
+
+
+class RunWriter:
+    """Creates a run file and fills it as the run goes."""
+
+    def __init__(self, path: str | Path, plan: Plan, meta: RunMeta, mounts: dict[str, np.ndarray] | None = None):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        station = plan.station
+        self.axis_names = station.table.axis_names
+        self.imu_rates = {imu.name: imu.sample_rate_hz for imu in station.imus}
+        self.file = h5py.File(self.path, "w-")  # never overwrite a run
+        f = self.file
+        f.attrs.update(
+            format=FORMAT, format_version=FORMAT_VERSION, run_id=meta.run_id, status="running", mode=meta.mode,
+            created_utc=utc_now(), started_utc="", ended_utc="", software_version=meta.software_version,
+            procedure_name=plan.procedure.name, procedure_path=plan.procedure.path, procedure_sha256=plan.procedure.sha256,
+            station_name=station.name, station_path=station.path, station_sha256=station.sha256, operator=meta.operator,
+            seed=-1 if meta.seed is None else meta.seed, abort_reason="", steps_planned=len(plan.steps), steps_completed=0,
+            estimated_duration_s=plan.estimated_duration, dut_serials=json.dumps({i.name: i.serial for i in station.imus}),
+        )
+        src = f.create_group("source")
+        src.create_dataset("procedure", data=plan.procedure.text, dtype=_STR)
+        src.create_dataset("station", data=station.text, dtype=_STR)
+        files = src.create_group("procedure_files")
+        for i, sf in enumerate(plan.procedure.files):
+            ds = files.create_dataset(f"{i:03d}", data=sf.text, dtype=_STR)
+            ds.attrs.update(path=sf.path, sha256=sf.sha256)
+        f.create_dataset("plan", data=json.dumps([_plan_entry(s, self.axis_names) for s in plan.steps]), dtype=_STR)
+        site = f.create_group("site")
+        site.attrs.update(latitude_rad=station.site.latitude, height_m=station.site.height, heading_rad=station.site.heading,
+                          gravity_m_s2=station.site.gravity, earth_rate_enu_rad_s=station.site.earth_rate_enu)
+        table = f.create_group("table")
+        t = station.table
+        table.attrs.update(
+            backend=t.backend, model=t.model, axis_names=list(t.axis_names), axis_vectors=np.array([a.axis for a in t.axes]),
+            ranges_rad=json.dumps([a.range for a in t.axes]), rate_limits_rad_s=[a.rate_limit for a in t.axes],
+            acceleration_limits_rad_s2=[a.acceleration_limit for a in t.axes], state_rate_hz=t.state_rate_hz,
+        )
+        imus = f.create_group("imus")
+        for imu in station.imus:
+            g = imus.create_group(imu.name)
+            g.attrs.update(serial=imu.serial, backend=imu.backend, model=imu.model, sample_rate_hz=imu.sample_rate_hz,
+                           mount=imu.mount.as_matrix(), lever_arm_m=imu.lever_arm)
+            if imu.truth is not None:
+                _write_truth(g.create_group("truth"), imu.truth, imu.temperature)
+        f.create_group("steps")
+        self.completed = 0
+        f.flush()
+
+    def start(self) -> None:
+        self.file.attrs["started_utc"] = utc_now()
+        self.file.flush()
+
+    def begin_step(self, step: PlanStep, mounts: dict[str, np.ndarray]) -> StepWriter:
+        """Start a step; ``mounts`` are each IMU's body-to-platform matrix during it."""
+        return StepWriter(self, step, mounts)
+
+    def step_completed(self) -> None:
+        self.completed += 1
+        self.file.attrs["steps_completed"] = self.completed
+        self.file.flush()
+
+    def finish(self, status: str, reason: str = "") -> None:
+        if status not in STATUSES:
+            raise ValueError(status)
+        self.file.attrs.update(status=status, abort_reason=reason, ended_utc=utc_now())
+        self.file.flush()
+        self.file.close()
+
+
+def _plan_entry(step: PlanStep, axis_names: tuple[str, ...]) -> dict:
+    return {"index": step.index, "name": step.name, "tags": list(step.tags), "source": step.source,
+            "estimated_start_s": step.estimated_start, "estimated_duration_s": step.estimated_duration,
+            **step.command(axis_names)}
+
+
+def _write_truth(g: h5py.Group, model, temperature: float) -> None:
+    g.attrs.update(
+        accel_matrix=model.accel_matrix, accel_bias=model.accel_bias, gyro_matrix=model.gyro_matrix,
+        gyro_bias=model.gyro_bias, g_sensitivity=model.g_sensitivity, temperature_degC=temperature,
+    )
+    for triad, s in (("accel", model.accel_stochastic), ("gyro", model.gyro_stochastic)):
+        g.attrs.update({
+            f"{triad}_bias_instability": s.bias_instability, f"{triad}_correlation_time_s": s.correlation_time,
+            f"{triad}_noise_density": s.noise_density, f"{triad}_quantisation": s.quantisation,
+        })
+
+
+# -- reading -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StepInfo:
+    index: int
+    kind: str
+    name: str
+    status: str
+    t_start: float
+    t_end: float
+    record_start: float
+    record_end: float
+    samples: dict[str, int]
+    command: dict
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    path: str
+    attrs: dict
+    steps: tuple[StepInfo, ...]
+    imus: dict[str, dict]
+
+    @property
+    def status(self) -> str:
+        return self.attrs["status"]
+
+    @property
+    def shown_status(self) -> str:
+        """``running`` in a file nobody writes any more means the run was interrupted."""
+        return "interrupted" if self.status == "running" else self.status
+
+
+def open_run(path: str | Path) -> h5py.File:
+    """Open a run file for reading, checking that it is one this software reads."""
+    path = Path(path)
+    if not path.exists():
+        raise RunFileError(f"{path}: no such file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise RunFileError(f"{path}: not a readable HDF5 file ({exc})") from None
+    fmt = f.attrs.get("format")
+    if fmt != FORMAT:
+        f.close()
+        raise RunFileError(f"{path}: not a bench run file (format attribute is {fmt!r}, expected {FORMAT!r})")
+    version = int(f.attrs.get("format_version", -1))
+    if version > FORMAT_VERSION:
+        f.close()
+        raise RunFileError(f"{path}: run-file format version {version} is newer than this software reads ({FORMAT_VERSION}); upgrade bench")
+    return f
+
+
+def read_run_info(path: str | Path) -> RunInfo:
+    with open_run(path) as f:
+        attrs = {k: _plain(v) for k, v in f.attrs.items()}
+        steps = []
+        for key in sorted(f["steps"]):
+            g = f["steps"][key]
+            a = g.attrs
+            samples = {name: int(g["imu"][name]["time"].shape[0]) for name in g.get("imu", {})}
+            steps.append(StepInfo(
+                int(a["index"]), str(a["kind"]), str(a["name"]), str(a["status"]), float(a["t_start"]), float(a["t_end"]),
+                float(a["record_start"]), float(a["record_end"]), samples, json.loads(a["command"]),
+            ))
+        imus = {name: {k: _plain(v) for k, v in g.attrs.items()} for name, g in f["imus"].items()}
+    return RunInfo(str(path), attrs, tuple(steps), imus)
+
+
+def read_step(path: str | Path, index: int) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, np.ndarray]]:
+    """One step's data: ({imu name: {column: array}}, {table column: array})."""
+    with open_run(path) as f:
+        key = f"{index:04d}"
+        if key not in f["steps"]:
+            raise RunFileError(f"{path}: the run has no step {index}")
+        g = f["steps"][key]
+        imus = {name: {col: ds[()] for col, ds in ig.items()} for name, ig in g.get("imu", {}).items()}
+        table = {col: ds[()] for col, ds in g["table"].items()}
+    return imus, table
+
+
+def _plain(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value

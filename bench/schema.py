@@ -1,0 +1,68 @@
+"""Readers for values that station and procedure files share: axes,
+rotations, per-axis triples and matrices of quantities."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from analysis.kinematics import axis_vector
+from bench.units import ANGLE, Dim
+from bench.yamlfile import Node
+
+AXIS_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z", "x", "y", "z")
+
+
+def read_axis(node: Node) -> np.ndarray:
+    """A signed body or platform axis such as ``+x`` or ``-z``."""
+    text = node.text().strip()
+    try:
+        return axis_vector(text)
+    except ValueError:
+        raise node.error(f"expected an axis such as +x, -y or +z, got {text!r}") from None
+
+
+def read_rotation(node: Node) -> Rotation:
+    """A mounting rotation taking body coordinates to the carrier's coordinates.
+
+    Either where each body axis points, ``{x: +y, y: -x, z: +z}``, or Euler
+    angles ``{sequence: ZYX, angles: [a, b, c]}`` (scipy's convention:
+    upper case intrinsic, lower case extrinsic), or ``identity``.
+    """
+    if node.value == "identity":
+        return Rotation.identity()
+    if not node.is_mapping():
+        raise node.error("expected 'identity', an axis map such as {x: +y, y: -x, z: +z}, or {sequence: ZYX, angles: [...]}")
+    keys = set(node.keys())
+    if keys <= {"x", "y", "z"}:
+        node.mapping(["x", "y", "z"], required=["x", "y", "z"])
+        columns = np.column_stack([read_axis(node[k]) for k in ("x", "y", "z")])
+        if abs(np.linalg.det(columns) - 1.0) > 1e-9:
+            raise node.error("the axis map must send x, y, z to three different axes forming a right-handed frame")
+        return Rotation.from_matrix(columns)
+    node.mapping(["sequence", "angles"], required=["sequence", "angles"])
+    sequence = node["sequence"].text()
+    angles = [a.si(ANGLE) for a in node["angles"].seq()]
+    try:
+        return Rotation.from_euler(sequence, angles)
+    except ValueError as exc:
+        raise node["sequence"].error(f"not a valid Euler sequence for {len(angles)} angle(s): {exc}") from None
+
+
+def read_triple(node: Node, dim: Dim) -> np.ndarray:
+    """Three per-axis values, or one value meaning the same for all three."""
+    if node.is_sequence():
+        items = node.seq()
+        if len(items) != 3:
+            raise node.error(f"expected one value or a list of three (x, y, z), got {len(items)} values")
+        return np.array([item.si(dim) for item in items])
+    return np.full(3, node.si(dim))
+
+
+def read_matrix(node: Node, dim: Dim) -> np.ndarray:
+    """A 3x3 matrix written as three rows of three quantities."""
+    rows = node.seq()
+    if len(rows) != 3 or any(not r.is_sequence() or len(r.seq()) != 3 for r in rows):
+        raise node.error("expected three rows of three values")
+    return np.array([[item.si(dim) for item in row.seq()] for row in rows])
+

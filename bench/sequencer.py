@@ -1,0 +1,234 @@
+"""The sequencer: runs a compiled plan on a station and streams it to a run file.
+
+Every step commands the table, waits until the table has held its target
+within the step's tolerance for the settle time, then records for the step's
+duration. Samples are drained from every device on every tick and all of
+them are stored with the step that was running, motion included, so no
+sample is ever dropped; the step's ``record_start``/``record_end`` say which
+part is the measurement. Whatever happens, the ``finally`` path commands the
+table to stop and waits for it, and the run file ends marked for what
+happened (complete, or aborted with the reason).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from analysis.kinematics import wrap_angle
+from bench.assembly import Station
+from bench.errors import BenchError, DeviceError, StepTimeout
+from bench.operator import Operator
+from bench.plan import Plan, PlanStep
+from bench.progress import Progress
+from bench.runstore import RunWriter, StepWriter
+from drivers.table.protocol import FAULT_FLAGS, AxisFlag, TableStates
+
+log = logging.getLogger("bench")
+
+SETTLE_TICK = 0.25  # s: the longest poll while waiting for the table to settle
+STOPPED_RATE = math.radians(1e-3)  # rad/s: an axis slower than this has stopped
+STOP_TIMEOUT = 60.0  # s allowed for the table to come to rest in the finally path
+
+
+class Interrupted(BenchError):
+    """The run was stopped from outside (a signal such as SIGTERM)."""
+
+
+@dataclass(frozen=True)
+class RunResult:
+    status: str
+    reason: str
+    steps_completed: int
+    table_stopped: bool
+
+
+class SettleTracker:
+    """Finds when the table has stayed within tolerance for ``settle_time``.
+
+    Position steps check every axis' angle against its target (wrapped
+    difference), rate steps the rate axis' rate against the commanded rate.
+    """
+
+    def __init__(self, step: PlanStep, axis_names: tuple[str, ...]):
+        self.step = step
+        self.axis = axis_names.index(step.rate_axis) if step.kind == "rate" else None
+        self.targets = np.array(step.targets) if step.kind == "position" else None
+        self.since: float | None = None
+
+    def update(self, states: TableStates) -> float | None:
+        """Feed a block of states; returns the record start time once settled."""
+        if not len(states):
+            return None
+        if self.targets is not None:
+            ok = np.all(np.abs(wrap_angle(states.angle - self.targets)) <= self.step.settle_tolerance, axis=1)
+        else:
+            ok = np.abs(states.rate[:, self.axis] - self.step.rate) <= self.step.settle_tolerance
+        bad = np.nonzero(~ok)[0]
+        if len(bad):
+            last = bad[-1]
+            self.since = float(states.time[last + 1]) if last + 1 < len(states) else None
+        elif self.since is None:
+            self.since = float(states.time[0])
+        if self.since is not None and states.time[-1] - self.since >= self.step.settle_time - 1e-9:
+            return self.since + self.step.settle_time
+        return None
+
+
+class Sequencer:
+    def __init__(self, plan: Plan, station: Station, writer: RunWriter, operator: Operator, progress: Progress | None = None):
+        self.plan = plan
+        self.station = station
+        self.writer = writer
+        self.operator = operator
+        self.progress = progress or Progress(len(plan.steps), plan.estimated_duration, enabled=False)
+        self.clock = station.clock
+        self.axis_names = station.config.table.axis_names
+        self.mounts = {name: rot.as_matrix() for name, rot in plan.initial_mounts.items()}
+        self.current: StepWriter | None = None
+        self.completed = 0
+        self._last_sample = {name: 0.0 for name in station.imus}
+        self._last_state = 0.0
+        periods = [1.0 / station.config.table.state_rate_hz] + [1.0 / i.sample_rate_hz for i in station.config.imus]
+        self._slowest_period = max(periods)
+
+    # -- the run -----------------------------------------------------------------------------------
+    def run(self) -> RunResult:
+        status, reason = "aborted", ""
+        try:
+            self.writer.start()
+            for imu in self.station.imus.values():
+                imu.start()
+            for step in self.plan.steps:
+                self._run_step(step)
+            status = "complete"
+        except KeyboardInterrupt:
+            reason = "interrupted by the operator (Ctrl-C)"
+        except BenchError as exc:
+            reason = f"{type(exc).__name__}: {exc}"
+        except Exception as exc:  # a bug must still leave the table stopped and the data stored
+            log.exception("unexpected error during the run")
+            reason = f"unexpected {type(exc).__name__}: {exc}"
+        finally:
+            stopped = self._stop_table()
+            self._close_devices()
+            if self.current is not None:
+                self.current.finish("incomplete", t_end=self.clock.now())
+            self.writer.file.attrs["table_stopped"] = stopped
+            self.writer.finish(status, reason)
+            self.progress.close()
+        if reason:
+            log.error("run aborted: %s", reason)
+        return RunResult(status, reason, self.completed, stopped)
+
+    def _run_step(self, step: PlanStep) -> None:
+        self.current = w = self.writer.begin_step(step, self.mounts)
+        t0 = self.clock.now()
+        w.set(t_start=t0)
+        self.progress.step(step.index, step.name, step.estimated_start)
+        record_start: float | None = None
+        tracker = None
+        if step.kind == "position":
+            self.station.table.move_to(dict(zip(self.axis_names, step.targets)))
+            tracker = SettleTracker(step, self.axis_names)
+        elif step.kind == "rate":
+            self.station.table.set_rate(step.rate_axis, step.rate, step.acceleration)
+            tracker = SettleTracker(step, self.axis_names)
+        elif step.kind == "wait":
+            record_start = t0
+        else:
+            self.operator.confirm(step.message)
+            for name, mount in step.fixture:
+                self.station.apply_fixture(name, mount)
+                self.mounts[name] = mount.as_matrix()
+            record_start = t0
+        if record_start is not None:
+            w.set(record_start=record_start, record_end=record_start + step.record)
+        while True:
+            states = self._poll(w)
+            now = self.clock.now()
+            if record_start is None:
+                record_start = tracker.update(states)
+                if record_start is not None:
+                    w.set(settled_at=record_start - step.settle_time, record_start=record_start,
+                          record_end=record_start + step.record)
+                elif now - t0 > step.settle_timeout:
+                    raise StepTimeout(
+                        f"step {step.index} ({step.name}): the table did not settle within "
+                        f"{step.settle_timeout:.1f} s (tolerance {step.settle_tolerance:.3g}, settle time {step.settle_time:g} s)"
+                    )
+            if record_start is not None and self._have_data_until(record_start + step.record):
+                break
+            self.progress.update(now - t0, step.estimated_duration)
+            if record_start is None:
+                dt = min(self.clock.tick, SETTLE_TICK)
+            else:
+                dt = min(self.clock.tick, max(record_start + step.record - now, 0.0) + self._slowest_period)
+            self.clock.sleep(dt)
+        w.finish("complete", t_end=self.clock.now())
+        self.current = None
+        self.completed += 1
+        self.writer.step_completed()
+
+    # -- data ------------------------------------------------------------------------------------
+    def _poll(self, w: StepWriter | None) -> TableStates:
+        """Drain the table and every IMU into the running step; check faults."""
+        states = self.station.table.read_states()
+        if len(states):
+            self._last_state = float(states.time[-1])
+        if w is not None:
+            w.add_table(states)
+        now = self.clock.now()
+        for name, imu in self.station.imus.items():
+            samples = imu.read()
+            if len(samples):
+                self._last_sample[name] = float(samples.time[-1])
+                if w is not None:
+                    w.add_imu(name, samples)
+            elif now - self._last_sample[name] > max(1.0, 20.0 / imu.sample_rate_hz) + self.clock.tick:
+                raise DeviceError(f"IMU {name} has sent no sample since t = {self._last_sample[name]:.3f} s")
+        faults = states.flags & np.uint16(FAULT_FLAGS) if len(states) else None
+        if faults is not None and faults.any():
+            row, axis = map(int, np.argwhere(faults)[0])
+            flags = AxisFlag(int(faults[row, axis]))
+            raise DeviceError(f"table axis {self.axis_names[axis]} reports {flags!r} at t = {states.time[row]:.3f} s")
+        return states
+
+    def _have_data_until(self, t: float) -> bool:
+        return self._last_state >= t - 1e-9 and all(last >= t - 1e-9 for last in self._last_sample.values())
+
+    # -- teardown --------------------------------------------------------------------------------
+    def _stop_table(self) -> bool:
+        """Command a stop and wait, bounded, until every axis is at rest.
+        Never raises: this runs in the ``finally`` path."""
+        try:
+            self.station.table.stop()
+        except Exception as exc:
+            log.error("could not command the table to stop: %s", exc)
+            return False
+        deadline = self.clock.now() + STOP_TIMEOUT
+        while self.clock.now() < deadline:
+            try:
+                states = self.station.table.read_states()
+                if self.current is not None:
+                    self.current.add_table(states)
+                    for name, imu in self.station.imus.items():
+                        self.current.add_imu(name, imu.read())
+            except Exception as exc:
+                log.error("lost the table while it was stopping: %s", exc)
+                return False
+            if len(states) and np.all(np.abs(states.rate[-1]) < STOPPED_RATE) and not (states.flags[-1] & AxisFlag.MOVING).any():
+                return True
+            self.clock.sleep(min(self.clock.tick, SETTLE_TICK))
+        log.error("the table did not come to rest within %.0f s of the stop command", STOP_TIMEOUT)
+        return False
+
+    def _close_devices(self) -> None:
+        for name, imu in self.station.imus.items():
+            try:
+                imu.stop()
+            except Exception as exc:
+                log.error("could not stop IMU %s: %s", name, exc)

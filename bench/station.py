@@ -1,0 +1,293 @@
+"""Station files: which table and IMUs make up a bench, and where it stands.
+
+:func:`load_station` reads and validates a station YAML into a frozen
+:class:`StationConfig`; nothing is connected or moved. The built-in simulated
+station (``bench/stations/simulated.yaml``) is used when no file is given.
+The format is documented in ``docs/station.md``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from analysis.earth import Site
+from analysis.error_model import ImuErrorModel, Stochastic
+from analysis.kinematics import AxisChain
+from bench import units as u
+from bench.schema import read_axis, read_matrix, read_rotation, read_triple
+from bench.yamlfile import Node, load_file, load_text
+
+TABLE_BACKENDS = ("simulated",)
+IMU_BACKENDS = ("simulated",)
+BUILTIN_STATION = "simulated.yaml"
+
+
+@dataclass(frozen=True)
+class AxisConfig:
+    """One table axis. ``range`` is None for a continuous axis (slip ring),
+    else (min, max) in rad. Limits in rad/s and rad/s^2."""
+
+    name: str
+    axis: tuple[float, float, float]
+    range: tuple[float, float] | None
+    rate_limit: float
+    acceleration_limit: float
+
+    @property
+    def continuous(self) -> bool:
+        return self.range is None
+
+
+@dataclass(frozen=True)
+class ServoConfig:
+    """Simulated closed-loop axis dynamics: natural frequency Hz, damping ratio."""
+
+    frequency_hz: float = 8.0
+    damping: float = 0.6
+
+
+@dataclass(frozen=True)
+class TableConfig:
+    backend: str
+    axes: tuple[AxisConfig, ...]
+    state_rate_hz: float
+    in_position_window: float  # rad, the table's own IN_POSITION band
+    at_rate_window: float  # rad/s, the table's own AT_RATE band
+    servo: ServoConfig = field(default_factory=ServoConfig)
+    model: str = ""
+
+    @property
+    def axis_names(self) -> tuple[str, ...]:
+        return tuple(a.name for a in self.axes)
+
+    def axis(self, name: str) -> AxisConfig:
+        return self.axes[self.axis_names.index(name)]
+
+
+@dataclass(frozen=True, eq=False)
+class ImuConfig:
+    """One IMU on the platform. ``mount`` takes body to platform coordinates;
+    ``lever_arm`` is the IMU's position from the axes' intersection in
+    platform coordinates, m. ``truth`` holds the simulated unit's errors."""
+
+    name: str
+    serial: str
+    backend: str
+    sample_rate_hz: float
+    mount: Rotation
+    lever_arm: np.ndarray
+    truth: ImuErrorModel | None = None
+    temperature: float = 25.0
+    model: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class StationConfig:
+    name: str
+    site: Site
+    table: TableConfig
+    imus: tuple[ImuConfig, ...]
+    path: str
+    text: str
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.text.encode()).hexdigest()
+
+    @property
+    def chain(self) -> AxisChain:
+        return AxisChain(self.table.axis_names, np.array([a.axis for a in self.table.axes]), self.site.heading)
+
+    @property
+    def simulated(self) -> bool:
+        return self.table.backend == "simulated" and all(i.backend == "simulated" for i in self.imus)
+
+    def imu(self, name: str) -> ImuConfig:
+        for imu in self.imus:
+            if imu.name == name:
+                return imu
+        raise KeyError(name)
+
+
+def load_station(path: str | Path | None = None) -> StationConfig:
+    """Read and validate a station file (the built-in simulated station if None)."""
+    if path is None:
+        text = resources.files("bench.stations").joinpath(BUILTIN_STATION).read_text(encoding="utf-8")
+        label = f"<built-in station {BUILTIN_STATION}>"
+        root = load_text(text, label)
+    else:
+        root, text = load_file(path)
+        label = str(path)
+    return parse_station(root, text, label)
+
+
+def parse_station(root: Node, text: str, label: str) -> StationConfig:
+    root.mapping(["station", "description", "site", "table", "imus"], required=["station", "site", "table", "imus"])
+    site = _site(root["site"], root["table"])
+    table = _table(root["table"])
+    imu_nodes = root["imus"].seq(min_items=1)
+    imus = tuple(_imu(n) for n in imu_nodes)
+    seen: dict[str, Node] = {}
+    for imu, node in zip(imus, imu_nodes):
+        if imu.name in seen:
+            raise node["name"].error(f"duplicate IMU name {imu.name!r}")
+        seen[imu.name] = node
+    return StationConfig(root["station"].text(), site, table, imus, label, text)
+
+
+def _site(node: Node, table: Node) -> Site:
+    node.mapping(["latitude", "height"], required=["latitude"])
+    latitude = node["latitude"].si(u.ANGLE)
+    if abs(latitude) > math.pi / 2:
+        raise node["latitude"].error("latitude must lie between -90 deg and 90 deg")
+    height = node["height"].si(u.LENGTH) if "height" in node else 0.0
+    heading = table["heading"].si(u.ANGLE) if "heading" in table else 0.0
+    return Site(latitude, height, heading)
+
+
+def _positive(node: Node, dim: u.Dim) -> float:
+    value = node.si(dim)
+    if value <= 0:
+        raise node.error(f"must be positive, got {node.text()!r}")
+    return value
+
+
+def _table(node: Node) -> TableConfig:
+    node.mapping(
+        ["backend", "model", "heading", "axes", "state_rate", "in_position_window", "at_rate_window", "simulation"],
+        required=["backend", "axes"],
+    )
+    backend = node["backend"].choice(TABLE_BACKENDS)
+    axis_nodes = node["axes"].seq(min_items=1)
+    if len(axis_nodes) > 3:
+        raise node["axes"].error(f"at most three axes are supported, got {len(axis_nodes)}")
+    axes = tuple(_axis(n) for n in axis_nodes)
+    names = [a.name for a in axes]
+    for i, (a, n) in enumerate(zip(axes, axis_nodes)):
+        if names.index(a.name) != i:
+            raise n["name"].error(f"duplicate axis name {a.name!r}")
+        if i and np.allclose(np.abs(a.axis), np.abs(axes[i - 1].axis)):
+            raise n["axis"].error(f"axis {a.name!r} turns about the same line as {axes[i - 1].name!r}; adjacent axes must differ")
+    servo = ServoConfig()
+    if "simulation" in node:
+        sim = node["simulation"].mapping(["servo_frequency", "servo_damping"])
+        servo = ServoConfig(
+            _positive(sim["servo_frequency"], u.FREQUENCY) if "servo_frequency" in sim else servo.frequency_hz,
+            sim["servo_damping"].number(minimum=0.05) if "servo_damping" in sim else servo.damping,
+        )
+        if servo.damping >= 1.0:
+            raise sim["servo_damping"].error("the simulated servo must be underdamped: damping below 1")
+    return TableConfig(
+        backend=backend,
+        axes=axes,
+        state_rate_hz=_positive(node["state_rate"], u.FREQUENCY) if "state_rate" in node else 100.0,
+        in_position_window=_positive(node["in_position_window"], u.ANGLE) if "in_position_window" in node else math.radians(0.001),
+        at_rate_window=_positive(node["at_rate_window"], u.RATE) if "at_rate_window" in node else math.radians(0.01),
+        servo=servo,
+        model=node["model"].text() if "model" in node else "",
+    )
+
+
+def _axis(node: Node) -> AxisConfig:
+    node.mapping(["name", "axis", "range", "rate_limit", "acceleration_limit"], required=["name", "axis", "rate_limit", "acceleration_limit"])
+    rng: tuple[float, float] | None = None
+    if "range" in node and node["range"].value != "continuous":
+        r = node["range"]
+        items = r.seq() if r.is_sequence() else []
+        if len(items) != 2:
+            raise r.error("expected 'continuous' or [min, max] angles such as [-90 deg, 90 deg]")
+        lo, hi = items[0].si(u.ANGLE), items[1].si(u.ANGLE)
+        if not lo < hi:
+            raise r.error("the range's minimum must be below its maximum")
+        rng = (lo, hi)
+    return AxisConfig(
+        name=node["name"].text(),
+        axis=tuple(read_axis(node["axis"])),
+        range=rng,
+        rate_limit=_positive(node["rate_limit"], u.RATE),
+        acceleration_limit=_positive(node["acceleration_limit"], u.ANGULAR_ACCELERATION),
+    )
+
+
+def _imu(node: Node) -> ImuConfig:
+    node.mapping(
+        ["name", "serial", "backend", "model", "sample_rate", "mount", "lever_arm", "simulation"],
+        required=["name", "serial", "backend", "sample_rate"],
+    )
+    backend = node["backend"].choice(IMU_BACKENDS)
+    truth, temperature = None, 25.0
+    if backend == "simulated":
+        if "simulation" not in node:
+            raise node.error("a simulated IMU needs a 'simulation' block with its true error parameters")
+        truth, temperature = _truth(node["simulation"])
+    lever = np.zeros(3)
+    if "lever_arm" in node:
+        items = node["lever_arm"].seq()
+        if len(items) != 3:
+            raise node["lever_arm"].error("expected three lengths (x, y, z) such as [0 m, 0 m, 0.05 m]")
+        lever = np.array([i.si(u.LENGTH) for i in items])
+    return ImuConfig(
+        name=node["name"].text(),
+        serial=node["serial"].text(),
+        backend=backend,
+        sample_rate_hz=_positive(node["sample_rate"], u.FREQUENCY),
+        mount=read_rotation(node["mount"]) if "mount" in node else Rotation.identity(),
+        lever_arm=lever,
+        truth=truth,
+        temperature=temperature,
+        model=node["model"].text() if "model" in node else "",
+    )
+
+
+_MISALIGNMENT_KEYS = ("xy", "xz", "yx", "yz", "zx", "zy")
+_INDEX = {"x": 0, "y": 1, "z": 2}
+
+
+def _truth(node: Node) -> tuple[ImuErrorModel, float]:
+    node.mapping(["temperature", "accelerometer", "gyroscope"], required=["accelerometer", "gyroscope"])
+    accel_k, accel_b, _, accel_s = _triad(node["accelerometer"], u.ACCELERATION, u.ACCEL_NOISE_DENSITY, gyro=False)
+    gyro_k, gyro_b, g_sens, gyro_s = _triad(node["gyroscope"], u.RATE, u.GYRO_NOISE_DENSITY, gyro=True)
+    temperature = node["temperature"].si(u.TEMPERATURE) if "temperature" in node else 25.0
+    model = ImuErrorModel(accel_k, accel_b, gyro_k, gyro_b, g_sens, accel_s, gyro_s)
+    return model, temperature
+
+
+def _triad(node: Node, value_dim: u.Dim, density_dim: u.Dim, gyro: bool):
+    fields = ["bias", "scale_factor", "misalignment", "matrix", "bias_instability", "correlation_time", "noise_density", "quantisation"]
+    if gyro:
+        fields.append("g_sensitivity")
+    node.mapping(fields)
+    if "matrix" in node and ("scale_factor" in node or "misalignment" in node):
+        raise node["matrix"].error("give either 'matrix' or 'scale_factor'/'misalignment', not both")
+    if "matrix" in node:
+        k = read_matrix(node["matrix"], u.DIMENSIONLESS)
+    else:
+        k = np.eye(3)
+        if "scale_factor" in node:
+            k += np.diag(read_triple(node["scale_factor"], u.DIMENSIONLESS))
+        if "misalignment" in node:
+            mis = node["misalignment"].mapping(_MISALIGNMENT_KEYS)
+            for key, value in mis.items():
+                k[_INDEX[key[0]], _INDEX[key[1]]] = value.si(u.ANGLE)
+    bias = read_triple(node["bias"], value_dim) if "bias" in node else np.zeros(3)
+    g = np.zeros((3, 3))
+    if gyro and "g_sensitivity" in node:
+        gn = node["g_sensitivity"]
+        g = read_matrix(gn, u.G_SENSITIVITY) if gn.is_sequence() and gn.seq() and gn.seq()[0].is_sequence() else np.diag(read_triple(gn, u.G_SENSITIVITY))
+    tc = read_triple(node["correlation_time"], u.TIME) if "correlation_time" in node else np.ones(3)
+    if np.any(tc <= 0):
+        raise node["correlation_time"].error("correlation times must be positive")
+    stochastic = Stochastic(
+        bias_instability=read_triple(node["bias_instability"], value_dim) if "bias_instability" in node else np.zeros(3),
+        correlation_time=tc,
+        noise_density=read_triple(node["noise_density"], density_dim) if "noise_density" in node else np.zeros(3),
+        quantisation=read_triple(node["quantisation"], value_dim) if "quantisation" in node else np.zeros(3),
+    )
+    return k, bias, g, stochastic

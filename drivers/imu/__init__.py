@@ -1,0 +1,1 @@
+"""IMU drivers: the :class:`~drivers.imu.protocol.Imu` protocol and its backends."""

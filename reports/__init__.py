@@ -1,0 +1,1 @@
+"""Acceptance limits, pass/fail records and reports built on the analyses."""
