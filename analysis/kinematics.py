@@ -58,31 +58,38 @@ class AxisChain:
         # A clockwise turn seen from above is a negative rotation about Up.
         return Rotation.from_rotvec([0.0, 0.0, -self.heading])
 
-    def _axis_rotations(self, angles: np.ndarray) -> list[Rotation]:
+    def _axis_matrices(self, angles: np.ndarray) -> list[np.ndarray]:
         angles = np.atleast_2d(angles)
-        return [Rotation.from_rotvec(angles[:, i, None] * self.axes[i]) for i in range(self.n)]
+        return [Rotation.from_rotvec(angles[:, i, None] * self.axes[i]).as_matrix() for i in range(self.n)]
 
-    def platform_to_base(self, angles: np.ndarray) -> Rotation:
-        """Rotation taking platform coordinates to base coordinates."""
-        rotations = self._axis_rotations(angles)
-        result = rotations[0]
-        for r in rotations[1:]:
-            result = result * r
+    def platform_to_base_matrix(self, angles: np.ndarray) -> np.ndarray:
+        """Matrices (N, 3, 3) taking platform coordinates to base coordinates.
+
+        Composed as matrices: for blocks of samples this is an order of
+        magnitude faster than composing Rotation objects.
+        """
+        matrices = self._axis_matrices(angles)
+        result = matrices[0]
+        for m in matrices[1:]:
+            result = result @ m
         return result
 
-    def platform_to_enu(self, angles: np.ndarray) -> Rotation:
-        return self.base_to_enu() * self.platform_to_base(angles)
+    def platform_to_base(self, angles: np.ndarray) -> Rotation:
+        return Rotation.from_matrix(self.platform_to_base_matrix(angles))
+
+    def platform_to_enu_matrix(self, angles: np.ndarray) -> np.ndarray:
+        return self.base_to_enu().as_matrix() @ self.platform_to_base_matrix(angles)
 
     def axes_in_platform(self, angles: np.ndarray) -> np.ndarray:
         """Direction of every table axis in platform coordinates, shape (N, n, 3)."""
-        rotations = self._axis_rotations(angles)
-        n_samples = len(rotations[0])
+        matrices = self._axis_matrices(angles)
+        n_samples = len(matrices[0])
         out = np.empty((n_samples, self.n, 3))
-        inner: Rotation | None = None  # product R_{i+1} ... R_n
+        inner: np.ndarray | None = None  # product R_{i+1} ... R_n
         for i in range(self.n - 1, -1, -1):
-            axis = np.repeat(self.axes[i][None, :], n_samples, axis=0)
-            out[:, i] = axis if inner is None else inner.inv().apply(axis)
-            inner = rotations[i] if inner is None else rotations[i] * inner
+            # inner^T @ axis, batched
+            out[:, i] = self.axes[i] if inner is None else np.einsum("nji,j->ni", inner, self.axes[i])
+            inner = matrices[i] if inner is None else matrices[i] @ inner
         return out
 
     def motion(self, angles: np.ndarray, rates: np.ndarray, accelerations: np.ndarray | None = None):

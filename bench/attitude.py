@@ -92,7 +92,7 @@ def _fit_to_limits(candidate: np.ndarray, previous: np.ndarray, axes: Sequence[A
                 f"axis {cfg.name} would need {math.degrees(nearest):.4f} deg, outside its range "
                 f"[{math.degrees(lo):g}, {math.degrees(hi):g}] deg"
             )
-        out[i] = min(options, key=lambda x: abs(x - previous[i]))
+        out[i] = min(max(min(options, key=lambda x: abs(x - previous[i])), lo), hi)
     return out
 
 

@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import secrets
-import signal
 import sys
 from pathlib import Path
 
@@ -64,18 +62,12 @@ def cmd_plan(args) -> int:
     return EXIT_OK
 
 
-def _terminate(signum, frame):
-    from bench.sequencer import Interrupted
-
-    raise Interrupted(f"stopped by signal {signal.Signals(signum).name}")
-
-
 def cmd_run(args) -> int:
-    from bench.assembly import build_station, clock_for
+    from dataclasses import replace
+
     from bench.operator import AutoOperator, TerminalOperator
     from bench.progress import Progress
-    from bench.runstore import RunMeta, RunWriter, new_run_id
-    from bench.sequencer import Sequencer
+    from bench.runner import run_plan
 
     plan = _compile(args)
     if not plan.ok:
@@ -84,29 +76,16 @@ def cmd_run(args) -> int:
     if args.dut:
         if len(args.dut) != len(config.imus):
             raise BenchError(f"--dut was given {len(args.dut)} time(s); station {config.name} has {len(config.imus)} IMU(s)")
-        from dataclasses import replace
-
         config = replace(config, imus=tuple(replace(imu, serial=s) for imu, s in zip(config.imus, args.dut)))
         plan = replace(plan, station=config)
-    simulated = config.simulated
     has_prompts = any(s.kind == "prompt" for s in plan.steps)
-    if not simulated and has_prompts and not args.yes and not sys.stdin.isatty():
+    if not config.simulated and has_prompts and not args.yes and not sys.stdin.isatty():
         raise BenchError("the procedure has prompts but there is no terminal to answer them; use --yes to answer them automatically")
-    operator = AutoOperator() if simulated or args.yes else TerminalOperator()
-    seed = args.seed if args.seed is not None else secrets.randbits(63)
-    run_id = new_run_id()
-    path = Path(args.out) / f"{run_id}.h5"
-    station = build_station(config, seed, clock_for(config))
-    meta = RunMeta(run_id, "sim" if simulated else "hardware", __version__, args.operator or "", seed)
-    writer = RunWriter(path, plan, meta)
+    operator = AutoOperator() if config.simulated or args.yes else TerminalOperator()
     progress = Progress(len(plan.steps), plan.estimated_duration, enabled=not args.quiet)
-    previous = signal.signal(signal.SIGTERM, _terminate)
-    try:
-        result = Sequencer(plan, station, writer, operator, progress).run()
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-        station.close()
-    print(f"run {run_id}: {result.status}, {result.steps_completed}/{len(plan.steps)} steps -> {path}")
+    outcome = run_plan(plan, args.out, operator, seed=args.seed, operator_name=args.operator or "", progress=progress)
+    result = outcome.result
+    print(f"run {outcome.run_id}: {result.status}, {result.steps_completed}/{len(plan.steps)} steps -> {outcome.path}")
     if result.status != "complete":
         print(f"reason: {result.reason}", file=sys.stderr)
         return EXIT_INTERRUPTED if "Ctrl-C" in result.reason else EXIT_ABORTED
@@ -212,6 +191,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("bench: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # output piped into a pager or head that closed early
+        sys.stderr.close()
+        return EXIT_OK
 
 
 if __name__ == "__main__":  # pragma: no cover

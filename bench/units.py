@@ -211,6 +211,8 @@ def parse_quantity(text: str | float | int | Quantity, expected: Dim) -> Quantit
     number = float(m.group("num"))
     unit = m.group("unit")
     if unit == "":
+        if expected != DIMENSIONLESS:
+            raise UnitError(f"expected {want} with its unit, got the bare number {text!r}")
         factor, dim = 1.0, DIMENSIONLESS
     else:
         factor, dim = _UnitParser(unit).parse()

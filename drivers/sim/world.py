@@ -51,17 +51,17 @@ class World:
         still = n > 1 and not rates.any() and not accelerations.any() and not np.ptp(angles, axis=0).any()
         if still:  # a table at rest: one evaluation serves the whole block
             angles, rates, accelerations = angles[:1], rates[:1], accelerations[:1]
-        platform_to_enu = self.chain.platform_to_enu(angles)
+        enu_to_platform = np.swapaxes(self.chain.platform_to_enu_matrix(angles), 1, 2)
         omega_p, alpha_p = self.chain.motion(angles, rates, accelerations)
-        enu_to_platform = platform_to_enu.inv()
-        f_p = enu_to_platform.apply(self._up_force)
+        f_p = enu_to_platform @ self._up_force
         if np.any(lever_arm):
             # relative to the base: normal gravity already holds the Earth's centrifugal term
             f_p = f_p + lever_arm_acceleration(omega_p, alpha_p, lever_arm)
-        omega_p = omega_p + enu_to_platform.apply(self._earth_rate)
-        to_body = mount.inv()
-        omega_b = to_body.apply(omega_p).reshape(-1, 3)
-        f_b = to_body.apply(f_p).reshape(-1, 3)
+        omega_p = omega_p + enu_to_platform @ self._earth_rate
+        # body coordinates: v_body = M^T v_platform, i.e. row vectors times M
+        m = mount.as_matrix()
+        omega_b = omega_p @ m
+        f_b = f_p @ m
         if still:
             omega_b = np.repeat(omega_b, n, axis=0)
             f_b = np.repeat(f_b, n, axis=0)

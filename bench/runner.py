@@ -1,0 +1,70 @@
+"""One run, start to end: build the station, open the run file, sequence the plan.
+
+The CLI's ``bench run`` and the tests both come through :func:`run_plan`, so
+that what is tested is what users run.
+"""
+
+from __future__ import annotations
+
+import secrets
+import signal
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+from bench import __version__
+from bench.assembly import Station, build_station, clock_for
+from bench.errors import PlanRefused
+from bench.operator import Operator
+from bench.plan import Plan
+from bench.progress import Progress
+from bench.runstore import RunMeta, RunWriter, new_run_id
+from bench.sequencer import Interrupted, RunResult, Sequencer
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    result: RunResult
+    path: Path
+    run_id: str
+    seed: int
+
+
+def _terminate(signum, frame):
+    raise Interrupted(f"stopped by signal {signal.Signals(signum).name}")
+
+
+def run_plan(
+    plan: Plan,
+    out_dir: str | Path,
+    operator: Operator,
+    seed: int | None = None,
+    operator_name: str = "",
+    station: Station | None = None,
+    progress: Progress | None = None,
+) -> RunOutcome:
+    """Run ``plan`` and store it under ``out_dir``; refuses a plan with violations.
+
+    ``station`` may be given already built (tests inject faults this way);
+    otherwise it is built from ``plan.station`` with ``seed``. SIGTERM ends
+    the run like Ctrl-C: table stopped, data kept, run marked aborted.
+    """
+    if not plan.ok:
+        raise PlanRefused(list(plan.violations))
+    seed = seed if seed is not None else secrets.randbits(63)
+    run_id = new_run_id()
+    path = Path(out_dir) / f"{run_id}.h5"
+    station = station or build_station(plan.station, seed, clock_for(plan.station))
+    meta = RunMeta(run_id, "sim" if plan.station.simulated else "hardware", __version__, operator_name, seed)
+    try:
+        writer = RunWriter(path, plan, meta)
+        in_main_thread = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGTERM, _terminate) if in_main_thread else None
+        try:
+            result = Sequencer(plan, station, writer, operator, progress).run()
+        finally:
+            if in_main_thread:
+                signal.signal(signal.SIGTERM, previous)
+    finally:
+        station.close()
+    return RunOutcome(result, path, run_id, seed)

@@ -1,0 +1,37 @@
+"""Shared fixtures: the built-in station, small procedures written on the fly."""
+
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from bench.station import load_station
+
+ROOT = Path(__file__).resolve().parent.parent
+PROCEDURES = ROOT / "procedures"
+BUILTIN_STATION = (ROOT / "bench" / "stations" / "simulated.yaml").read_text()
+
+
+@pytest.fixture(scope="session")
+def station():
+    return load_station()
+
+
+@pytest.fixture
+def write(tmp_path):
+    """write(name, yaml_text) -> path of a dedented file in a temporary folder."""
+
+    def _write(name: str, text: str) -> Path:
+        path = tmp_path / name
+        path.write_text(textwrap.dedent(text).lstrip())
+        return path
+
+    return _write
+
+
+@pytest.fixture
+def station_text():
+    """The built-in station's YAML, to derive variants from."""
+    return BUILTIN_STATION
