@@ -19,7 +19,7 @@ from bench.operator import Operator
 from bench.plan import Plan
 from bench.progress import Progress
 from bench.runstore import RunMeta, RunWriter, new_run_id
-from bench.sequencer import Interrupted, RunResult, Sequencer
+from bench.sequencer import RunResult, Sequencer, StopRequest
 
 
 @dataclass(frozen=True)
@@ -28,10 +28,6 @@ class RunOutcome:
     path: Path
     run_id: str
     seed: int
-
-
-def _terminate(signum, frame):
-    raise Interrupted(f"stopped by signal {signal.Signals(signum).name}")
 
 
 def run_plan(
@@ -46,8 +42,9 @@ def run_plan(
     """Run ``plan`` and store it under ``out_dir``; refuses a plan with violations.
 
     ``station`` may be given already built (tests inject faults this way);
-    otherwise it is built from ``plan.station`` with ``seed``. SIGTERM ends
-    the run like Ctrl-C: table stopped, data kept, run marked aborted.
+    otherwise it is built from ``plan.station`` with ``seed``. Ctrl-C and
+    SIGTERM end the run at the next tick: table stopped, data kept, run
+    marked aborted.
     """
     if not plan.ok:
         raise PlanRefused(list(plan.violations))
@@ -58,13 +55,15 @@ def run_plan(
     meta = RunMeta(run_id, "sim" if plan.station.simulated else "hardware", __version__, operator_name, seed)
     try:
         writer = RunWriter(path, plan, meta)
+        stop = StopRequest()
+        handled = (signal.SIGINT, signal.SIGTERM)
         in_main_thread = threading.current_thread() is threading.main_thread()
-        previous = signal.signal(signal.SIGTERM, _terminate) if in_main_thread else None
+        previous = {s: signal.signal(s, stop) for s in handled} if in_main_thread else {}
         try:
-            result = Sequencer(plan, station, writer, operator, progress).run()
+            result = Sequencer(plan, station, writer, operator, progress, stop).run()
         finally:
-            if in_main_thread:
-                signal.signal(signal.SIGTERM, previous)
+            for s, handler in previous.items():
+                signal.signal(s, handler)
     finally:
         station.close()
     return RunOutcome(result, path, run_id, seed)

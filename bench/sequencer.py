@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
+import signal
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,7 +36,34 @@ STOP_TIMEOUT = 60.0  # s allowed for the table to come to rest in the finally pa
 
 
 class Interrupted(BenchError):
-    """The run was stopped from outside (a signal such as SIGTERM)."""
+    """The run was stopped from outside (Ctrl-C, SIGTERM)."""
+
+
+class StopRequest:
+    """Signal handler that asks the sequencer to stop at its next tick.
+
+    Raising from a signal handler can land anywhere, even in a finaliser where
+    Python ignores it; setting a flag that the sequencer polls cannot be lost.
+    A second signal, or one during a blocking operator prompt, raises
+    KeyboardInterrupt at once.
+    """
+
+    def __init__(self):
+        self.reason: str | None = None
+        self.blocking = False
+
+    def __call__(self, signum, frame) -> None:
+        first = self.reason is None
+        if signum == signal.SIGINT:
+            self.reason = "interrupted by the operator (Ctrl-C)"
+        else:
+            self.reason = f"stopped by signal {signal.Signals(signum).name}"
+        if self.blocking or not first:
+            raise KeyboardInterrupt
+
+    def check(self) -> None:
+        if self.reason is not None:
+            raise Interrupted(self.reason)
 
 
 @dataclass(frozen=True)
@@ -79,8 +107,10 @@ class SettleTracker:
 
 
 class Sequencer:
-    def __init__(self, plan: Plan, station: Station, writer: RunWriter, operator: Operator, progress: Progress | None = None):
+    def __init__(self, plan: Plan, station: Station, writer: RunWriter, operator: Operator, progress: Progress | None = None,
+                 stop: StopRequest | None = None):
         self.plan = plan
+        self.stop = stop or StopRequest()
         self.station = station
         self.writer = writer
         self.operator = operator
@@ -106,7 +136,7 @@ class Sequencer:
                 self._run_step(step)
             status = "complete"
         except KeyboardInterrupt:
-            reason = "interrupted by the operator (Ctrl-C)"
+            reason = self.stop.reason or "interrupted by the operator (Ctrl-C)"
         except BenchError as exc:
             reason = f"{type(exc).__name__}: {exc}"
         except Exception as exc:  # a bug must still leave the table stopped and the data stored
@@ -140,7 +170,11 @@ class Sequencer:
         elif step.kind == "wait":
             record_start = t0
         else:
-            self.operator.confirm(step.message)
+            self.stop.blocking = True
+            try:
+                self.operator.confirm(step.message)
+            finally:
+                self.stop.blocking = False
             for name, mount in step.fixture:
                 self.station.apply_fixture(name, mount)
                 self.mounts[name] = mount.as_matrix()
@@ -149,6 +183,7 @@ class Sequencer:
             w.set(record_start=record_start, record_end=record_start + step.record)
         while True:
             states = self._poll(w)
+            self.stop.check()
             now = self.clock.now()
             if record_start is None:
                 record_start = tracker.update(states)

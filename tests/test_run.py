@@ -231,3 +231,43 @@ def test_fixture_change_on_a_single_axis_table(write, tmp_path, station_text):
 
     _, force = compensate(station.imus["imu1"].model, imus["imu1"]["gyro"][w], imus["imu1"]["accel"][w])
     assert np.allclose(force.mean(axis=0), [9.7987, 0, 0], atol=0.01)  # x now senses gravity
+
+
+def test_stop_request_stops_at_the_next_tick_and_a_second_signal_is_immediate(write, tmp_path):
+    import signal
+
+    from bench.sequencer import StopRequest
+
+    stop = StopRequest()
+    stop(signal.SIGTERM, None)
+    assert stop.reason == "stopped by signal SIGTERM"
+    with pytest.raises(KeyboardInterrupt):
+        stop(signal.SIGINT, None)
+    blocking = StopRequest()
+    blocking.blocking = True  # during an operator prompt
+    with pytest.raises(KeyboardInterrupt):
+        blocking(signal.SIGINT, None)
+
+    def prepare(st):
+        original = st.imus["imu1"].read
+
+        def read():
+            if st.clock.now() > 8.0:
+                st.stop_request(signal.SIGINT, None)
+            return original()
+
+        st.imus["imu1"].read = read
+
+    config = load_station()
+    plan = compile_plan(load_procedure(write("short.yaml", SHORT)), config)
+    station = build_station(config, 1, VirtualClock())
+    request = StopRequest()
+    station.stop_request = request
+    prepare(station)
+    from bench.runstore import RunMeta, RunWriter
+    from bench.sequencer import Sequencer
+
+    writer = RunWriter(tmp_path / "r.h5", plan, RunMeta("r", "sim", "0"))
+    result = Sequencer(plan, station, writer, AutoOperator(), stop=request).run()
+    assert result.status == "aborted" and result.reason == "interrupted by the operator (Ctrl-C)" and result.table_stopped
+    assert read_run_info(tmp_path / "r.h5").steps[-1].t_end < 10.0
