@@ -45,12 +45,14 @@ class StopRequest:
     Raising from a signal handler can land anywhere, even in a finaliser where
     Python ignores it; setting a flag that the sequencer polls cannot be lost.
     A second signal, or one during a blocking operator prompt, raises
-    KeyboardInterrupt at once.
+    KeyboardInterrupt at once, except during teardown: stopping the table and
+    closing the run file are never cut short.
     """
 
     def __init__(self):
         self.reason: str | None = None
         self.blocking = False
+        self.tearing_down = False
 
     def __call__(self, signum, frame) -> None:
         first = self.reason is None
@@ -58,7 +60,7 @@ class StopRequest:
             self.reason = "interrupted by the operator (Ctrl-C)"
         else:
             self.reason = f"stopped by signal {signal.Signals(signum).name}"
-        if self.blocking or not first:
+        if (self.blocking or not first) and not self.tearing_down:
             raise KeyboardInterrupt
 
     def check(self) -> None:
@@ -137,12 +139,15 @@ class Sequencer:
             status = "complete"
         except KeyboardInterrupt:
             reason = self.stop.reason or "interrupted by the operator (Ctrl-C)"
+        except Interrupted as exc:
+            reason = str(exc)
         except BenchError as exc:
             reason = f"{type(exc).__name__}: {exc}"
         except Exception as exc:  # a bug must still leave the table stopped and the data stored
             log.exception("unexpected error during the run")
             reason = f"unexpected {type(exc).__name__}: {exc}"
         finally:
+            self.stop.tearing_down = True
             stopped = self._stop_table()
             self._close_devices()
             if self.current is not None:

@@ -233,7 +233,7 @@ def test_fixture_change_on_a_single_axis_table(write, tmp_path, station_text):
     assert np.allclose(force.mean(axis=0), [9.7987, 0, 0], atol=0.01)  # x now senses gravity
 
 
-def test_stop_request_stops_at_the_next_tick_and_a_second_signal_is_immediate(write, tmp_path):
+def test_stop_request_stops_at_the_next_tick_and_never_cuts_teardown_short(write, tmp_path):
     import signal
 
     from bench.sequencer import StopRequest
@@ -252,7 +252,7 @@ def test_stop_request_stops_at_the_next_tick_and_a_second_signal_is_immediate(wr
         original = st.imus["imu1"].read
 
         def read():
-            if st.clock.now() > 8.0:
+            if st.clock.now() > 8.0:  # the operator keeps pressing Ctrl-C, even while the table stops
                 st.stop_request(signal.SIGINT, None)
             return original()
 
