@@ -135,12 +135,12 @@ def cmd_show(args) -> int:
         kinds[s.kind] = kinds.get(s.kind, 0) + 1
     print(f"steps      {len(info.steps)} stored of {a['steps_planned']} planned ("
           + ", ".join(f"{n} {k}" for k, n in kinds.items()) + ")")
-    if info.steps:
-        span = max(s.t_end for s in info.steps if s.t_end == s.t_end) if any(s.t_end == s.t_end for s in info.steps) else 0.0
-        print(f"duration   {_duration(span)} of run time")
+    ends = [s.t_end for s in info.steps if not math.isnan(s.t_end)]
+    if ends:
+        print(f"duration   {_duration(max(ends))} of run time")
     if args.steps:
         for s in info.steps:
-            rec = s.record_end - s.record_start if s.record_start == s.record_start else 0.0
+            rec = 0.0 if math.isnan(s.record_start) else s.record_end - s.record_start
             print(f"  {s.index:>4} {s.kind:<8} {s.status:<10} {s.name[:36]:<36} t {s.t_start:9.2f}-{s.t_end:9.2f} s  "
                   f"record {rec:7.2f} s  samples {sum(s.samples.values())}")
     return EXIT_OK

@@ -51,7 +51,8 @@ class Progress:
         width = 24
         filled = int(round(fraction * width))
         eta_text = _clock(eta) if eta == eta else "--:--"
-        line = f"\r[{'#' * filled}{'.' * (width - filled)}] {fraction:4.0%} {self.step_label[:48]:<48} ETA {eta_text}"
+        line = (f"\r[{'#' * filled}{'.' * (width - filled)}] {fraction:4.0%} {self.step_label[:44]:<44} "
+                f"run {_clock(done)}/{_clock(self.estimated)}  ETA {eta_text}")
         self.stream.write(line)
         self.stream.flush()
 

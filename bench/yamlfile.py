@@ -163,7 +163,10 @@ class Node:
         return self
 
     def keys(self) -> list[str]:
-        return list(self.mapping(self.value.keys()).value.keys())
+        value = self.value
+        if not isinstance(value, dict):
+            raise self.error(f"expected a mapping, got {_describe(value)}")
+        return list(value.keys())
 
     def get(self, key: str) -> "Node | None":
         value = self.value
