@@ -216,7 +216,9 @@ def _sweep(node: Node, path: Path, ctx: _Context) -> list[StepSpec]:
     var = _variable_name(node["variable"])
     values = _values(node["values"])
     if "both_signs" in node and node["both_signs"].boolean():
-        values = values + [u.Quantity(-q.value, q.dim, q.text[1:] if q.text.startswith("-") else "-" + q.text) for q in values]
+        # interleaved (v1, -v1, v2, -v2, ...) so that a slow bias drift does not
+        # line up with the values and leak into a fitted slope
+        values = [x for q in values for x in (q, u.Quantity(-q.value, q.dim, q.text[1:] if q.text.startswith("-") else "-" + q.text))]
     out: list[StepSpec] = []
     for q in values:
         out += _steps(node["steps"].with_env({var: q}), path, ctx)

@@ -1,6 +1,7 @@
 # Multi-rate dynamic test (the paper's sec. IV.B): for each IMU axis, aligned
 # with the table's vertical rate axis, 20 rates (10 positive, 10 negative, up
-# to 200 deg/s). Each rate is recorded for at least 10 s rounded up to whole
+# to 200 deg/s, signs alternating so a slow bias drift stays out of the fitted
+# scale factors). Each rate is recorded for at least 10 s rounded up to whole
 # revolutions, so the horizontal Earth rate and any rotating g-term average
 # out over the recording.
 procedure: multirate

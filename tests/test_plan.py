@@ -80,7 +80,7 @@ def test_multirate_turns_each_imu_axis_about_itself_at_20_rates(station):
         turns = s.record * abs(s.rate) / (2 * math.pi)
         assert s.record >= 10.0 - 1e-9 and turns == pytest.approx(round(turns), abs=1e-9)
     assert sorted(body_rates) == ["+x", "+y", "+z"]
-    expected = [20.0 * k for k in range(1, 11)] + [-20.0 * k for k in range(1, 11)]
+    expected = [sign * 20.0 * k for k in range(1, 11) for sign in (1, -1)]
     for values in body_rates.values():
         assert np.allclose(values, expected, atol=1e-9)
 
