@@ -31,7 +31,7 @@ import numpy as np
 
 
 def _vec(x) -> np.ndarray:
-    a = np.array(x, dtype=float).reshape(3)
+    a = np.broadcast_to(np.asarray(x, dtype=float), (3,)).copy()
     a.setflags(write=False)
     return a
 

@@ -1,0 +1,128 @@
+"""From step means to a calibration of one IMU, and what it buys.
+
+:class:`StepMeans` is one measurement: the mean outputs and mean reference
+inputs of a step's record window. :func:`calibrate` fits the accelerometers on
+the static steps and the gyroscopes on static and rate steps together (or on
+whichever kind there is), and :func:`residuals` compares the errors of the
+raw and compensated means against the reference, per sensor, as the paper
+reports its improvement.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from analysis.calibration import TriadCalibration, fit_accelerometer, fit_gyro, fit_gyro_dynamic, fit_gyro_static
+from analysis.error_model import ImuErrorModel, compensate
+
+STATIC, DYNAMIC = "static", "dynamic"
+MIN_STATIC = 9  # positions for the 12 accelerometer parameters with redundancy to judge the errors
+MIN_DYNAMIC = 6  # plateaus: at least two rates about each axis
+
+
+@dataclass(frozen=True, eq=False)
+class StepMeans:
+    """Means over one record window, body frame, SI; ``time`` its mid-time, s."""
+
+    kind: str  # static | dynamic
+    gyro: np.ndarray
+    accel: np.ndarray
+    omega_ref: np.ndarray
+    force_ref: np.ndarray
+    time: float
+    label: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class Calibration:
+    """A calibration of one IMU: K, b (and G) per triad with their sigmas."""
+
+    accelerometer: TriadCalibration
+    gyroscope: TriadCalibration
+    n_static: int
+    n_dynamic: int
+
+    def model(self) -> ImuErrorModel:
+        """The estimated deterministic error model, ready for :func:`compensate`."""
+        g = self.gyroscope.g_sensitivity
+        return ImuErrorModel(
+            accel_matrix=self.accelerometer.matrix, accel_bias=self.accelerometer.bias,
+            gyro_matrix=self.gyroscope.matrix, gyro_bias=self.gyroscope.bias,
+            g_sensitivity=np.zeros((3, 3)) if g is None else g,
+        )
+
+
+class NotEnoughData(ValueError):
+    """The steps cannot determine the calibration; the message says what is missing."""
+
+
+def _stack(steps: list[StepMeans]) -> tuple[np.ndarray, ...]:
+    return tuple(np.array([getattr(s, f) for s in steps]) for f in ("omega_ref", "force_ref", "gyro", "accel", "time"))
+
+
+def calibrate(steps: list[StepMeans], full_g: bool = False) -> Calibration:
+    static = [s for s in steps if s.kind == STATIC]
+    dynamic = [s for s in steps if s.kind == DYNAMIC]
+    if len(static) < MIN_STATIC:
+        raise NotEnoughData(
+            f"found {len(static)} static position(s); the accelerometer calibration needs at least {MIN_STATIC} "
+            "with gravity along every axis in both directions"
+        )
+    w_s, f_s, g_s, a_s, t_s = _stack(static)
+    try:
+        accel = fit_accelerometer(f_s, a_s, t_s)
+    except ValueError as exc:
+        raise NotEnoughData(str(exc)) from None
+    if len(dynamic) >= MIN_DYNAMIC:
+        w_d, f_d, g_d, _, t_d = _stack(dynamic)
+        try:
+            gyro = fit_gyro(np.vstack([w_s, w_d]), np.vstack([f_s, f_d]), np.vstack([g_s, g_d]), np.concatenate([t_s, t_d]), full_g)
+        except ValueError as exc:
+            raise NotEnoughData(str(exc)) from None
+    else:
+        gyro = fit_gyro_static(w_s, f_s, g_s, t_s, full_g=full_g)
+    return Calibration(accel, gyro, len(static), len(dynamic))
+
+
+def fit_gyro_parts(steps: list[StepMeans], full_g: bool = False) -> tuple[TriadCalibration, TriadCalibration]:
+    """The paper's two separate gyro fits, each with the other's result
+    removed: static (b, G; Earth rate through the dynamic K) and dynamic
+    (K, b; g-term through the static G). For comparison with the joint fit."""
+    w_s, f_s, g_s, _, t_s = _stack([s for s in steps if s.kind == STATIC])
+    w_d, f_d, g_d, _, t_d = _stack([s for s in steps if s.kind == DYNAMIC])
+    static = fit_gyro_static(w_s, f_s, g_s, t_s, full_g=full_g)
+    dynamic = fit_gyro_dynamic(w_d, f_d, g_d, t_d, static.g_sensitivity)
+    static = fit_gyro_static(w_s, f_s, g_s, t_s, matrix=dynamic.matrix, full_g=full_g)
+    dynamic = fit_gyro_dynamic(w_d, f_d, g_d, t_d, static.g_sensitivity)
+    return static, dynamic
+
+
+@dataclass(frozen=True)
+class Residuals:
+    """RMS over steps of (output - reference) per sensor axis, before and after
+    compensation, in SI; ``improvement`` in % per triad (paper: 99 % accel, 95 % gyro)."""
+
+    gyro_before: np.ndarray
+    gyro_after: np.ndarray
+    accel_before: np.ndarray
+    accel_after: np.ndarray
+
+    @property
+    def gyro_improvement(self) -> float:
+        return 100.0 * (1.0 - np.linalg.norm(self.gyro_after) / np.linalg.norm(self.gyro_before))
+
+    @property
+    def accel_improvement(self) -> float:
+        return 100.0 * (1.0 - np.linalg.norm(self.accel_after) / np.linalg.norm(self.accel_before))
+
+
+def residuals(calibration: Calibration, steps: list[StepMeans]) -> Residuals:
+    w, f, g, a, _ = _stack(steps)
+    omega, force = compensate(calibration.model(), g, a)
+
+    def rms(x):
+        return np.sqrt(np.mean(x**2, axis=0))
+
+    return Residuals(rms(g - w), rms(omega - w), rms(a - f), rms(force - f))

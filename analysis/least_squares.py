@@ -1,0 +1,92 @@
+"""Least squares whose uncertainties hold when the errors are correlated in time.
+
+The paper fits each sensor with ordinary least squares over the position or
+rate means (its eq. 8, 9), every mean weighted equally. That is the right
+estimator when the means' errors are independent, but a bias that wanders
+with a correlation time comparable to the spacing of the steps (a gyro's
+Gauss-Markov bias, Tc = 15 s, against steps ~12 s apart) makes neighbouring
+errors alike, and the OLS covariance then understates the uncertainty.
+
+:func:`fit_ar1` models the errors of one triad as ``sigma_i^2 exp(-|t_j -
+t_k| / tau)`` (a first-order Gauss-Markov process sampled at the steps'
+mid-times, ``tau`` shared by the triad's three rows, ``sigma_i`` per row),
+picks ``tau`` by restricted maximum likelihood on a grid that includes
+``tau = 0`` (independent errors, i.e. the paper's OLS), and returns the
+generalised least-squares estimate with its covariance. Pure numpy/scipy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve, solve_triangular
+
+TAU_GRID = np.concatenate([[0.0], np.logspace(-1, 3.5, 46)])  # s
+
+
+@dataclass(frozen=True, eq=False)
+class RowFit:
+    """One output row: ``beta`` (p,), ``covariance`` (p, p), residual ``sigma``
+    (the white-equivalent error of one equation) and the residuals (n,)."""
+
+    beta: np.ndarray
+    covariance: np.ndarray
+    sigma: float
+    residuals: np.ndarray
+
+    @property
+    def std(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.covariance))
+
+
+@dataclass(frozen=True, eq=False)
+class Ar1Fit:
+    rows: tuple[RowFit, ...]
+    tau: float  # s, 0 for independent errors
+    n: int
+    p: int
+
+
+def _whitener(t: np.ndarray, tau: float):
+    """Cholesky factor of the AR(1) correlation matrix (None for tau = 0)."""
+    if tau == 0.0:
+        return None
+    corr = np.exp(-np.abs(t[:, None] - t[None, :]) / tau)
+    return np.linalg.cholesky(corr + 1e-12 * np.eye(len(t)))
+
+
+def fit_ar1(designs: list[np.ndarray], targets: list[np.ndarray], t: np.ndarray, taus: np.ndarray = TAU_GRID) -> Ar1Fit:
+    """GLS fit of ``targets[i] = designs[i] @ beta_i + e_i`` for each row i.
+
+    ``designs[i]`` (n, p), ``targets[i]`` (n,), ``t`` (n,) the time of each
+    equation, s. Requires n > p.
+    """
+    n, p = designs[0].shape
+    if n <= p:
+        raise ValueError(f"{n} equations cannot determine {p} parameters")
+    best = None
+    for tau in taus:
+        chol = _whitener(t, tau)
+        logdet_v = 0.0 if chol is None else 2.0 * np.log(np.diag(chol)).sum()
+        total, rows = 0.0, []
+        for x, y in zip(designs, targets):
+            if chol is not None:
+                x = solve_triangular(chol, x, lower=True)
+                y = solve_triangular(chol, y, lower=True)
+            xtx = x.T @ x
+            factor = cho_factor(xtx)
+            beta = cho_solve(factor, x.T @ y)
+            rss = float(np.sum((y - x @ beta) ** 2))
+            sigma2 = max(rss / (n - p), 1e-300)
+            # restricted log-likelihood up to a constant
+            total += -0.5 * ((n - p) * np.log(sigma2) + logdet_v + 2.0 * np.log(np.diag(factor[0])).sum())
+            rows.append((beta, sigma2, factor))
+        if best is None or total > best[0]:
+            best = (total, tau, rows)
+    _, tau, rows = best
+    fits = []
+    for (beta, sigma2, factor), x, y in zip(rows, designs, targets):
+        cov = sigma2 * cho_solve(factor, np.eye(p))
+        fits.append(RowFit(beta, cov, float(np.sqrt(sigma2)), y - x @ beta))
+    return Ar1Fit(tuple(fits), float(tau), n, p)
