@@ -1,4 +1,4 @@
-"""The ``bench`` command line: run, plan, runs, show."""
+"""The ``bench`` command line: run, plan, analyze, runs, show."""
 
 from __future__ import annotations
 
@@ -89,6 +89,43 @@ def cmd_run(args) -> int:
     if result.status != "complete":
         print(f"reason: {result.reason}", file=sys.stderr)
         return EXIT_INTERRUPTED if "Ctrl-C" in result.reason else EXIT_ABORTED
+    if "calibration" in plan.procedure.analyses:
+        return _calibrate_run(outcome.path, None, full_g=False)
+    return EXIT_OK
+
+
+def _calibrate_run(path, out_dir, full_g: bool) -> int:
+    from analysis.deterministic import NotEnoughData
+    from bench.analyze import analyze_run
+    from reports.calibration_summary import format_summary
+
+    try:
+        results = analyze_run(path, out_dir, full_g=full_g)
+    except NotEnoughData as exc:
+        print(f"bench: {path}: cannot calibrate: {exc}", file=sys.stderr)
+        return EXIT_ABORTED
+    for r in results:
+        print(format_summary(f"calibration of {r.imu} (DUT {r.serial}) -> {r.path}", r.calibration, r.residuals))
+    return EXIT_OK
+
+
+def cmd_analyze(args) -> int:
+    path = Path(args.input)
+    if path.suffix.lower() == ".csv":
+        from bench.recording import analyze_recording
+
+        return analyze_recording(path, args.out, latitude_deg=args.latitude, height_m=args.height, full_g=args.full_g,
+                                 dut=args.dut)
+    return _calibrate_run(path, args.out, args.full_g)
+
+
+def cmd_export(args) -> int:
+    from bench.analyze import run_recording
+    from bench.recording import write_recording
+
+    imu, columns = run_recording(args.run, args.imu)
+    write_recording(args.csv, *columns)
+    print(f"{imu}: {len(columns[0])} samples -> {args.csv}")
     return EXIT_OK
 
 
@@ -167,6 +204,21 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("procedure")
     plan.add_argument("--station", help="station YAML file (default: the built-in simulated station)")
     plan.set_defaults(func=cmd_plan)
+
+    analyze = sub.add_parser("analyze", help="calibrate the IMUs of a run file or of a recording CSV")
+    analyze.add_argument("input", help="RUN.h5, or RECORDING.csv (see docs/csv-import.md)")
+    analyze.add_argument("--out", help="folder for SERIAL/calibration.json (default: beside the input, named after it)")
+    analyze.add_argument("--full-g", action="store_true", help="fit the full 3x3 gyro g-sensitivity instead of its diagonal")
+    analyze.add_argument("--latitude", type=float, help="CSV only: site latitude, deg (checks the reference's gravity)")
+    analyze.add_argument("--height", type=float, default=0.0, help="CSV only: site height, m")
+    analyze.add_argument("--dut", default="recording", help="CSV only: the DUT serial (default: 'recording')")
+    analyze.set_defaults(func=cmd_analyze)
+
+    export = sub.add_parser("export", help="write one IMU of a run as a recording CSV (docs/csv-import.md)")
+    export.add_argument("run")
+    export.add_argument("csv")
+    export.add_argument("--imu", help="IMU name (default: the first)")
+    export.set_defaults(func=cmd_export)
 
     runs = sub.add_parser("runs", help="list stored runs with their status")
     runs.add_argument("dir", nargs="?", default="runs")

@@ -24,6 +24,7 @@ from bench.schema import read_axis, read_rotation
 from bench.yamlfile import Node, load_file
 
 STEP_KINDS = ("position", "rate", "wait", "prompt")
+ANALYSES = ("calibration",)  # run by `bench run` at the end of a complete run
 CONSTRUCTS = ("sweep", "repeat", "include")
 
 _SETTLE_FIELDS = ["tolerance", "time", "timeout"]
@@ -119,6 +120,7 @@ class Procedure:
     description: str
     steps: tuple[StepSpec, ...]
     files: tuple[SourceFile, ...]  # the procedure file first, then every included file
+    analyses: tuple[str, ...] = ()
 
     @property
     def path(self) -> str:
@@ -154,13 +156,14 @@ def load_procedure(path: str | Path) -> Procedure:
     name, description, steps = _procedure(root, path, ctx)
     if not steps:
         raise root.error("the procedure has no steps")
-    return Procedure(name, description, tuple(steps), tuple(ctx.files))
+    analyses = tuple(n.choice(ANALYSES) for n in root["analyses"].seq()) if "analyses" in root else ()
+    return Procedure(name, description, tuple(steps), tuple(ctx.files), analyses)
 
 
 def _procedure(root: Node, path: Path, ctx: _Context, overrides: Node | None = None) -> tuple[str, str, list[StepSpec]]:
     """One procedure file; ``overrides`` are an including site's defaults,
     which win over the file's own."""
-    root.mapping(["procedure", "description", "tags", "defaults", "steps"], required=["procedure", "steps"])
+    root.mapping(["procedure", "description", "tags", "analyses", "defaults", "steps"], required=["procedure", "steps"])
     name = root["procedure"].text()
     description = root["description"].text() if "description" in root else ""
     tags = ctx.tags + (_tags(root["tags"]) if "tags" in root else ())

@@ -321,3 +321,19 @@ def _plain(value):
     if isinstance(value, np.generic):
         return value.item()
     return value
+
+
+def write_analysis(path: str | Path, name: str, imu: str, attrs: dict, tables: dict[str, np.ndarray]) -> None:
+    """Store an analysis result under ``/analysis/NAME/IMU``, replacing an
+    earlier one of the same name; raw data and run metadata are not touched."""
+    with open_run(path) as f:
+        if f.attrs["status"] == "running":
+            raise RunFileError(f"{path}: the run is still being written (or was interrupted); it cannot be analysed yet")
+    with h5py.File(path, "a") as f:
+        group = f.require_group("analysis").require_group(name)
+        if imu in group:
+            del group[imu]
+        g = group.create_group(imu)
+        g.attrs.update({"analysed_utc": utc_now(), **attrs})
+        for key, value in tables.items():
+            g.create_dataset(key, data=value)

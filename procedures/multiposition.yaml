@@ -12,6 +12,7 @@ defaults:
   position:
     settle: {tolerance: 0.01 deg, time: 1 s}
     record: 10 s
+analyses: [calibration]
 steps:
   - sweep:
       variable: angle

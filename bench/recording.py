@@ -1,0 +1,137 @@
+"""Recording CSVs (the design's import contract): reading, checking, writing.
+
+Columns, one header row, comma-separated, in any order::
+
+    time_s, gyro_x_dps, gyro_y_dps, gyro_z_dps, accel_x_g, accel_y_g, accel_z_g,
+    ref_gyro_x_dps, ref_gyro_y_dps, ref_gyro_z_dps, ref_accel_x_g, ref_accel_y_g, ref_accel_z_g
+
+IMU outputs and the table's reference, both in the IMU body frame; the
+reference is the true angular rate (Earth rate included) and specific force;
+1 g = 9.80665 m/s^2. Documented in ``docs/csv-import.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from analysis.deterministic import DYNAMIC, NotEnoughData, StepMeans, calibrate, residuals
+from analysis.earth import normal_gravity
+from analysis.segmentation import Segment, find_segments
+from bench.errors import ConfigError
+
+_D, _G0 = math.pi / 180.0, 9.80665
+COLUMNS = (
+    "time_s", "gyro_x_dps", "gyro_y_dps", "gyro_z_dps", "accel_x_g", "accel_y_g", "accel_z_g",
+    "ref_gyro_x_dps", "ref_gyro_y_dps", "ref_gyro_z_dps", "ref_accel_x_g", "ref_accel_y_g", "ref_accel_z_g",
+)
+
+
+@dataclass(frozen=True, eq=False)
+class Recording:
+    """A recording in SI: time s, gyro and ref_rate rad/s, accel and ref_force m/s^2."""
+
+    path: str
+    time: np.ndarray
+    gyro: np.ndarray
+    accel: np.ndarray
+    ref_rate: np.ndarray
+    ref_force: np.ndarray
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Read and check a recording CSV; errors name the file, the line and the column."""
+    path = Path(path)
+    name = str(path)
+    try:
+        with open(path, encoding="utf-8") as f:
+            header = f.readline()
+    except OSError as exc:
+        raise ConfigError(name, None, "", f"cannot be read: {exc}") from None
+    names = [h.strip() for h in header.strip().split(",")]
+    missing = [c for c in COLUMNS if c not in names]
+    if missing:
+        raise ConfigError(name, 1, "header", f"missing column(s) {', '.join(missing)}; expected {', '.join(COLUMNS)}")
+    dupes = {c for c in names if names.count(c) > 1}
+    if dupes:
+        raise ConfigError(name, 1, "header", f"column(s) given twice: {', '.join(sorted(dupes))}")
+    try:
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, usecols=[names.index(c) for c in COLUMNS])
+    except ValueError as exc:
+        raise ConfigError(name, None, "", f"not a table of numbers: {exc}") from None
+    if len(data) < 2:
+        raise ConfigError(name, 2, "", "the recording holds fewer than two rows")
+    bad = ~np.isfinite(data)
+    if bad.any():
+        row, col = map(int, np.argwhere(bad)[0])
+        raise ConfigError(name, row + 2, COLUMNS[col], f"not a finite number (NaN or infinite) in {int(bad.any(axis=1).sum())} row(s)")
+    steps = np.diff(data[:, 0])
+    if np.any(steps <= 0):
+        row = int(np.nonzero(steps <= 0)[0][0]) + 1
+        what = "repeats" if steps[row - 1] == 0 else "goes backwards from"
+        raise ConfigError(name, row + 2, "time_s", f"time {what} the previous row ({data[row - 1, 0]!r} -> {data[row, 0]!r}); "
+                                                    "it must increase strictly")
+    return Recording(name, data[:, 0], data[:, 1:4] * _D, data[:, 4:7] * _G0, data[:, 7:10] * _D, data[:, 10:13] * _G0)
+
+
+def step_means(rec: Recording, segments: list[Segment]) -> list[StepMeans]:
+    out = []
+    for i, s in enumerate(segments):
+        sl = slice(s.first, s.stop)
+        out.append(StepMeans(s.kind, rec.gyro[sl].mean(axis=0), rec.accel[sl].mean(axis=0), rec.ref_rate[sl].mean(axis=0),
+                             rec.ref_force[sl].mean(axis=0), 0.5 * (s.start + s.end), f"segment {i}"))
+    return out
+
+
+def describe_segments(segments: list[Segment]) -> str:
+    lines = [f"{sum(s.kind != DYNAMIC for s in segments)} static positions and "
+             f"{sum(s.kind == DYNAMIC for s in segments)} rate plateaus found:"]
+    for i, s in enumerate(segments):
+        what = "static" if s.kind != DYNAMIC else f"rate {np.linalg.norm(s.rate) / _D:8.3f} deg/s about {_axis_name(s.rate)}"
+        lines.append(f"  {i:>3}  {s.start:10.2f} - {s.end:10.2f} s  ({s.duration:6.2f} s)  {what}")
+    return "\n".join(lines)
+
+
+def _axis_name(rate: np.ndarray) -> str:
+    i = int(np.argmax(np.abs(rate)))
+    return ("+" if rate[i] > 0 else "-") + "xyz"[i]
+
+
+def analyze_recording(path, out_dir=None, latitude_deg=None, height_m=0.0, full_g=False, dut="recording") -> int:
+    """``bench analyze RECORDING.csv``: segment, calibrate, write ``OUT/DUT/calibration.json``."""
+    from bench import __version__
+    from reports.calibration_file import calibration_document, write_json_atomic
+    from reports.calibration_summary import format_summary
+
+    rec = read_recording(path)
+    segments = find_segments(rec.time, rec.ref_rate, rec.ref_force)
+    print(describe_segments(segments))
+    steps = step_means(rec, segments)
+    if latitude_deg is not None:
+        g = normal_gravity(math.radians(latitude_deg), height_m)
+        for s in steps:
+            if s.kind != DYNAMIC and abs(np.linalg.norm(s.force_ref) - g) > 1e-3 * g:
+                print(f"warning: {path}: at {s.time:.1f} s the reference specific force is {np.linalg.norm(s.force_ref):.5f} m/s^2, "
+                      f"local gravity is {g:.5f} m/s^2: is the reference in standard g rather than local gravity?",
+                      file=sys.stderr)
+                break
+    try:
+        cal = calibrate(steps, full_g=full_g)
+    except NotEnoughData as exc:
+        print(f"bench: {path}: cannot calibrate: {exc}", file=sys.stderr)
+        return 1
+    out = Path(out_dir) if out_dir is not None else Path(path).with_suffix("")
+    doc = calibration_document(cal, dut, f"recording:{Path(path).name}", __version__)
+    json_path = write_json_atomic(out / dut / "calibration.json", doc)
+    print(format_summary(f"calibration of {dut} from {path} -> {json_path}", cal, residuals(cal, steps)))
+    return 0
+
+
+def write_recording(path: str | Path, time, gyro, accel, ref_rate, ref_force) -> None:
+    """Write a recording CSV from SI arrays (the inverse of :func:`read_recording`)."""
+    data = np.column_stack([time, gyro / _D, accel / _G0, ref_rate / _D, ref_force / _G0])
+    np.savetxt(path, data, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.12g")

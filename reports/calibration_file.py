@@ -1,0 +1,72 @@
+"""``calibration.json``: the design's contract for a DUT's calibration.
+
+```
+{"format": "bench-calibration", "version": 1, "dut": ..., "run_id": ..., "software_version": ...,
+ "accelerometer": {"bias", "matrix", "bias_sigma", "matrix_sigma"},
+ "gyroscope": {"bias", "matrix", "g_sensitivity", "bias_sigma", "matrix_sigma", "g_sensitivity_sigma"}}
+```
+
+SI units (m/s^2, rad/s, rad/s per m/s^2); ``matrix`` is K in ``output = K @ true
++ bias (+ G @ specific_force)``. A quantity the data did not determine (the
+gyro K from static positions alone) keeps its assumed value (identity) and
+has ``null`` sigmas. Files are written atomically: a reader never sees half
+a file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from analysis.deterministic import Calibration
+from analysis.error_model import ImuErrorModel
+
+FORMAT, VERSION = "bench-calibration", 1
+
+
+def _list(x):
+    return None if x is None else np.asarray(x, dtype=float).tolist()
+
+
+def calibration_document(cal: Calibration, dut: str, run_id: str, software_version: str) -> dict:
+    a, g = cal.accelerometer, cal.gyroscope
+    return {
+        "format": FORMAT, "version": VERSION, "dut": dut, "run_id": run_id, "software_version": software_version,
+        "accelerometer": {"bias": _list(a.bias), "matrix": _list(a.matrix), "bias_sigma": _list(a.bias_sigma),
+                          "matrix_sigma": _list(a.matrix_sigma)},
+        "gyroscope": {"bias": _list(g.bias), "matrix": _list(g.matrix), "g_sensitivity": _list(g.g_sensitivity),
+                      "bias_sigma": _list(g.bias_sigma), "matrix_sigma": _list(g.matrix_sigma),
+                      "g_sensitivity_sigma": _list(g.g_sensitivity_sigma)},
+    }
+
+
+def write_json_atomic(path: str | Path, document: dict) -> Path:
+    """Write then rename, so the file is either absent, old, or complete."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(document, f, indent=2)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def read_calibration(path: str | Path) -> ImuErrorModel:
+    """The deterministic model of a calibration.json, for :func:`analysis.error_model.compensate`."""
+    doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    if doc.get("format") != FORMAT or doc.get("version", 0) > VERSION:
+        raise ValueError(f"{path}: not a {FORMAT} file of version {VERSION} or older")
+    a, g = doc["accelerometer"], doc["gyroscope"]
+    return ImuErrorModel(accel_matrix=a["matrix"], accel_bias=a["bias"], gyro_matrix=g["matrix"], gyro_bias=g["bias"],
+                         g_sensitivity=g["g_sensitivity"] if g.get("g_sensitivity") is not None else np.zeros((3, 3)))

@@ -1,0 +1,62 @@
+"""A calibration as a table in the field's units, with 1-sigma."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from analysis.deterministic import Calibration, Residuals
+
+_D, _G0 = math.pi / 180.0, 9.80665
+_AXES = "xyz"
+
+
+def _pm(value: float, sigma, fmt: str) -> str:
+    text = format(value, fmt)
+    return f"{text} ± {format(sigma, fmt)}" if sigma is not None else f"{text} (not estimated)"
+
+
+def _triad_rows(name: str, matrix, matrix_sigma, bias, bias_sigma, bias_factor: float, bias_unit: str, bias_fmt: str):
+    rows = []
+    for i, ax in enumerate(_AXES):
+        rows.append((f"{name} {ax} bias", _pm(bias[i] * bias_factor, bias_sigma[i] * bias_factor, bias_fmt), bias_unit))
+    for i, ax in enumerate(_AXES):
+        sig = None if matrix_sigma is None else matrix_sigma[i, i] * 1e6
+        rows.append((f"{name} {ax} scale factor", _pm((matrix[i, i] - 1) * 1e6, sig, ".1f"), "ppm"))
+    for i in range(3):
+        for j in range(3):
+            if i != j:
+                sig = None if matrix_sigma is None else matrix_sigma[i, j] * 1e3
+                rows.append((f"{name} misalignment {_AXES[i]}{_AXES[j]}", _pm(matrix[i, j] * 1e3, sig, ".4f"), "mrad"))
+    return rows
+
+
+def summary_rows(cal: Calibration) -> list[tuple[str, str, str]]:
+    a, g = cal.accelerometer, cal.gyroscope
+    rows = _triad_rows("accel", a.matrix, a.matrix_sigma, a.bias, a.bias_sigma, 1e3 / _G0, "mg", ".4f")
+    rows += _triad_rows("gyro", g.matrix, g.matrix_sigma, g.bias, g.bias_sigma, 1 / _D, "deg/s", ".5f")
+    if g.g_sensitivity is not None:
+        gs, gss = g.g_sensitivity * _G0 / _D, None if g.g_sensitivity_sigma is None else g.g_sensitivity_sigma * _G0 / _D
+        for i in range(3):
+            for j in range(3):
+                if i == j or gs[i, j] != 0 or (gss is not None and gss[i, j] != 0):
+                    rows.append((f"gyro g-sensitivity {_AXES[i]}{_AXES[j]}", _pm(gs[i, j], None if gss is None else gss[i, j], ".5f"),
+                                 "deg/s/g"))
+    return rows
+
+
+def format_summary(title: str, cal: Calibration, residuals: Residuals | None = None) -> str:
+    rows = summary_rows(cal)
+    width = max(len(r[0]) for r in rows)
+    lines = [title, f"  {cal.n_static} static positions, {cal.n_dynamic} rate plateaus; "
+             f"error correlation time: accel {cal.accelerometer.tau:.3g} s, gyro {cal.gyroscope.tau:.3g} s"]
+    lines += [f"  {name:<{width}}  {value:>28} {unit}" for name, value, unit in rows]
+    if residuals is not None:
+        lines.append(
+            f"  residual RMS over steps, raw -> compensated: accel {np.linalg.norm(residuals.accel_before) * 1e3 / _G0:.3f} -> "
+            f"{np.linalg.norm(residuals.accel_after) * 1e3 / _G0:.4f} mg ({residuals.accel_improvement:.2f} % better), "
+            f"gyro {np.linalg.norm(residuals.gyro_before) / _D:.4f} -> {np.linalg.norm(residuals.gyro_after) / _D:.5f} deg/s "
+            f"({residuals.gyro_improvement:.2f} % better)"
+        )
+    return "\n".join(lines)
