@@ -24,7 +24,9 @@ def test_run_multiposition_on_the_builtin_bench(tmp_path):
     r = bench("run", str(PROCEDURES / "multiposition.yaml"), "--out", str(out), "--seed", "2", "-q")
     assert r.returncode == 0, r.stderr
     assert "complete, 27/27 steps" in r.stdout
+    assert "calibration of imu1 (DUT SIM-0001)" in r.stdout and "accel x bias" in r.stdout  # analysed at the end
     (path,) = out.glob("*.h5")
+    assert (out / path.stem / "SIM-0001" / "calibration.json").exists()
     info = read_run_info(path)
     assert info.status == "complete" and len(info.steps) == 27
     assert all(s.samples["imu1"] > 10_000 for s in info.steps)
