@@ -59,11 +59,11 @@ def run_step_means(path) -> dict[str, list[StepMeans]]:
             label = f"{int(a['index'])}: {a['name']}"
             for name, ig in g["imu"].items():
                 t = ig["time"][()]
-                w = (t >= window[0]) & (t <= window[1])
-                if not w.any():
+                lo, hi = np.searchsorted(t, window[0], "left"), np.searchsorted(t, window[1], "right")
+                if hi <= lo:
                     raise RunFileError(f"{path}: step {label} has no {name} sample in its record window")
                 ref = step_reference(chain, site, np.array(ig.attrs["mount"]), lever[name], tt, angle, rate, window)
-                out[name].append(StepMeans(kind, ig["gyro"][w].mean(axis=0), ig["accel"][w].mean(axis=0), ref.omega,
+                out[name].append(StepMeans(kind, ig["gyro"][lo:hi].mean(axis=0), ig["accel"][lo:hi].mean(axis=0), ref.omega,
                                            ref.force, ref.time, label))
     return out
 

@@ -39,7 +39,7 @@ class RealClock:
 class VirtualClock:
     virtual = True
 
-    def __init__(self, tick: float = 1.0):
+    def __init__(self, tick: float = 2.0):
         self.tick = tick
         self._now = 0.0
 
