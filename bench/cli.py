@@ -95,12 +95,17 @@ def cmd_run(args) -> int:
 
 
 def _calibrate_run(path, out_dir, full_g: bool) -> int:
-    from analysis.deterministic import NotEnoughData
     from bench.analyze import analyze_run
+
+    return _report_calibrations(path, lambda: analyze_run(path, out_dir, full_g=full_g))
+
+
+def _report_calibrations(path, analyse) -> int:
+    from analysis.deterministic import NotEnoughData
     from reports.calibration_summary import format_summary
 
     try:
-        results = analyze_run(path, out_dir, full_g=full_g)
+        results = analyse()
     except NotEnoughData as exc:
         print(f"bench: {path}: cannot calibrate: {exc}", file=sys.stderr)
         return EXIT_ABORTED
@@ -114,8 +119,11 @@ def cmd_analyze(args) -> int:
     if path.suffix.lower() == ".csv":
         from bench.recording import analyze_recording
 
-        return analyze_recording(path, args.out, latitude_deg=args.latitude, height_m=args.height, full_g=args.full_g,
-                                 dut=args.dut)
+        def report(text: str) -> None:
+            print(text, file=sys.stderr if text.startswith("warning") else sys.stdout)
+
+        return _report_calibrations(path, lambda: [analyze_recording(
+            path, args.out, latitude_deg=args.latitude, height_m=args.height, full_g=args.full_g, dut=args.dut, report=report)])
     return _calibrate_run(path, args.out, args.full_g)
 
 

@@ -13,13 +13,12 @@ reference is the true angular rate (Earth rate included) and specific force;
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from analysis.deterministic import DYNAMIC, NotEnoughData, StepMeans, calibrate, residuals
+from analysis.deterministic import DYNAMIC, StepMeans, calibrate, residuals
 from analysis.earth import normal_gravity
 from analysis.segmentation import Segment, find_segments
 from bench.errors import ConfigError
@@ -101,34 +100,30 @@ def _axis_name(rate: np.ndarray) -> str:
     return ("+" if rate[i] > 0 else "-") + "xyz"[i]
 
 
-def analyze_recording(path, out_dir=None, latitude_deg=None, height_m=0.0, full_g=False, dut="recording") -> int:
-    """``bench analyze RECORDING.csv``: segment, calibrate, write ``OUT/DUT/calibration.json``."""
+def analyze_recording(path, out_dir=None, latitude_deg=None, height_m=0.0, full_g=False, dut="recording", report=print):
+    """``bench analyze RECORDING.csv``: segment, calibrate, write
+    ``OUT/DUT/calibration.json``. ``report`` receives the segments found and
+    warnings; raises :class:`NotEnoughData` when the recording cannot be calibrated."""
     from bench import __version__
+    from bench.analyze import DutCalibration
     from reports.calibration_file import calibration_document, write_json_atomic
-    from reports.calibration_summary import format_summary
 
     rec = read_recording(path)
     segments = find_segments(rec.time, rec.ref_rate, rec.ref_force)
-    print(describe_segments(segments))
+    report(describe_segments(segments))
     steps = step_means(rec, segments)
     if latitude_deg is not None:
         g = normal_gravity(math.radians(latitude_deg), height_m)
         for s in steps:
             if s.kind != DYNAMIC and abs(np.linalg.norm(s.force_ref) - g) > 1e-3 * g:
-                print(f"warning: {path}: at {s.time:.1f} s the reference specific force is {np.linalg.norm(s.force_ref):.5f} m/s^2, "
-                      f"local gravity is {g:.5f} m/s^2: is the reference in standard g rather than local gravity?",
-                      file=sys.stderr)
+                report(f"warning: {path}: at {s.time:.1f} s the reference specific force is {np.linalg.norm(s.force_ref):.5f} "
+                       f"m/s^2, local gravity is {g:.5f} m/s^2: is the reference in standard g rather than local gravity?")
                 break
-    try:
-        cal = calibrate(steps, full_g=full_g)
-    except NotEnoughData as exc:
-        print(f"bench: {path}: cannot calibrate: {exc}", file=sys.stderr)
-        return 1
+    cal = calibrate(steps, full_g=full_g)
     out = Path(out_dir) if out_dir is not None else Path(path).with_suffix("")
     doc = calibration_document(cal, dut, f"recording:{Path(path).name}", __version__)
     json_path = write_json_atomic(out / dut / "calibration.json", doc)
-    print(format_summary(f"calibration of {dut} from {path} -> {json_path}", cal, residuals(cal, steps)))
-    return 0
+    return DutCalibration("imu", dut, cal, residuals(cal, steps), json_path)
 
 
 def write_recording(path: str | Path, time, gyro, accel, ref_rate, ref_force) -> None:

@@ -224,12 +224,6 @@ def parse_quantity(text: str | float | int | Quantity, expected: Dim) -> Quantit
     return Quantity(value, dim, text.strip())
 
 
-def format_quantity(value_si: float, unit: str) -> str:
-    """Write an SI value in ``unit`` (one of the simple units), e.g. for plans."""
-    factor, _ = _UnitParser(unit).parse()
-    return f"{value_si / factor:.6g} {unit}"
-
-
 def parse_any(text: str | float | int) -> Quantity:
     """Read a quantity of whatever dimension its unit gives (for sweep values)."""
     if isinstance(text, bool) or not isinstance(text, (str, int, float)):

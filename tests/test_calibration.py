@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from analysis.calibration import fit_accelerometer, fit_gyro, fit_gyro_dynamic, fit_gyro_static
+from analysis.calibration import fit_accelerometer, fit_gyro_dynamic, fit_gyro_static
 from analysis.deterministic import NotEnoughData, StepMeans, calibrate, fit_gyro_parts, residuals
 from analysis.least_squares import fit_ar1
 from bench.analyze import run_step_means, run_truth
@@ -160,3 +160,19 @@ def test_compensation_improves_like_the_paper(tmp_path):
     res = residuals(calibrate(steps), steps)
     assert res.accel_improvement > 99.0 and res.gyro_improvement > 95.0
     assert np.all(res.accel_after < 1e-3 * G0 * 0.01 * 100)  # below 1 mg per axis
+
+
+def test_compensation_streams_sample_by_sample_as_on_blocks(tmp_path):
+    from analysis.error_model import compensate
+
+    steps, _, _ = simulate_unit(tmp_path, 15, procedure="multiposition.yaml")
+    model = calibrate(steps).model()
+    rng = np.random.default_rng(3)
+    gyro, accel = rng.normal(0, 1, (50, 3)), rng.normal(0, 9.8, (50, 3))
+    w_block, f_block = compensate(model, gyro, accel)
+    for k in range(50):
+        w, f = compensate(model, gyro[k], accel[k])
+        assert np.allclose(w, w_block[k], rtol=0, atol=1e-15) and np.allclose(f, f_block[k], rtol=0, atol=1e-13)
+    # and it inverts the forward model
+    g2, a2 = model.deterministic_outputs(w_block, f_block)
+    assert np.allclose(g2, gyro, atol=1e-14) and np.allclose(a2, accel, atol=1e-12)

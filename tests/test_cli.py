@@ -1,6 +1,5 @@
 """The `bench` command as users type it."""
 
-import os
 import signal
 import subprocess
 import sys

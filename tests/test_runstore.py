@@ -15,7 +15,6 @@ from bench.procedure import load_procedure
 from bench.runner import run_plan
 from bench.runstore import FORMAT_VERSION, open_run, read_run_info
 from bench.station import load_station
-from tests.conftest import PROCEDURES
 
 PROC = "procedure: tiny\nsteps:\n  - position: {attitude: {up: +z}, record: 1 s}\n  - wait: 0.5 s\n"
 
