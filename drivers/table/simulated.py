@@ -3,7 +3,6 @@ the table reports its state on a fixed grid, as a controller would."""
 
 from __future__ import annotations
 
-import bisect
 import math
 from collections.abc import Mapping
 
@@ -106,11 +105,9 @@ class SimulatedTable:
 
     def _flags(self, i: int, t: np.ndarray, angle: np.ndarray, rate: np.ndarray) -> np.ndarray:
         times, modes = self._history[i]
-        k = np.array([bisect.bisect_right(times, x) - 1 for x in (t[0], t[-1])])
         flags = np.full(len(t), AxisFlag.ENABLED | AxisFlag.HOMED, np.uint16)
         flags[np.abs(rate) > _AT_REST] |= np.uint16(AxisFlag.MOVING)
-        # a block rarely spans a command; evaluate mode by mode
-        idx = np.searchsorted(times, t, side="right") - 1 if k[0] != k[1] else np.full(len(t), k[0])
+        idx = np.searchsorted(times, t, side="right") - 1  # the mode each state was sampled in
         for m in np.unique(idx):
             sel = idx == m
             mode, target, end = modes[m]
