@@ -155,3 +155,21 @@ def test_segmentation_ignores_ramps_and_trims_settling():
     assert dynamic.start >= 13.0 - 1e-9 and dynamic.end < 40
     assert (dynamic.end - dynamic.start + 0.01) * 50 / 360 == pytest.approx(3, abs=0.01)  # whole turns: 3 of 7.2 s
     assert last.start >= 43.0 - 1e-9
+
+
+def test_every_dut_of_a_multi_imu_run_gets_its_calibration(tmp_path):
+    from bench.station import parse_station
+    from bench.yamlfile import load_text
+    from tests.test_calibration import BUILTIN_STATION
+    from tests.test_run import TWO_IMUS
+
+    text = BUILTIN_STATION.replace("sample_rate: 1000 Hz", "sample_rate: 100 Hz") + TWO_IMUS.replace("500 Hz", "100 Hz")
+    station = parse_station(load_text(text, "two"), text, "two")
+    _, _, path = simulate_unit(tmp_path, 31, station=station)
+    results = {r.serial: r for r in analyze_run(path, tmp_path / "out")}
+    assert sorted(results) == ["SIM-0001", "SIM-0002"]
+    imu2 = results["SIM-0002"].calibration
+    # imu2 is an ideal unit but for 10 mg / 0.1 deg/s biases and 1000 ppm gyro scale factor
+    assert np.allclose(imu2.accelerometer.bias, 10e-3 * G0, atol=5 * imu2.accelerometer.bias_sigma.max())
+    assert np.allclose(np.diag(imu2.gyroscope.matrix), 1.001, atol=5 * imu2.gyroscope.matrix_sigma.max())
+    assert (tmp_path / "out" / "SIM-0002" / "calibration.json").exists()
