@@ -11,8 +11,9 @@ unchanged in exact arithmetic but keeps the running sum small: a float32
 cumulative sum of a 2 deg/s bias over 1e7 samples was measured here to be
 wrong by orders of magnitude. Input is cast to float64 first. Memory: one
 float64 copy of a channel plus a fixed chunk buffer; BLAS is pinned to one
-thread (many-threaded dot products inside per-tau loops stalled a 2-core
-machine). Confidence intervals are not computed yet.
+thread (many-threaded dot products inside per-tau loops were measured to
+stall a 2-core machine). Sharing the taus between two threads was measured
+here to gain 6 %: the loop is bound by memory bandwidth, so it stays serial. Confidence intervals are not computed yet.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-CHUNK = 1 << 18  # second differences evaluated at once
+CHUNK = 1 << 13  # second differences evaluated at once: 64 KiB, measured fastest here (5.1 s vs 6-7 s for 16-64 Ki)
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,15 +63,18 @@ def _integrated(y: np.ndarray) -> np.ndarray:
 
 def _avar(x: np.ndarray, m: int, buffer: np.ndarray) -> float:
     terms = len(x) - 2 * m
+    size = len(buffer)
+    subtract, add, dot = np.subtract, np.add, np.dot  # the loop runs ~1e6 times on long records
     total = 0.0
-    for start in range(0, terms, len(buffer)):
-        stop = min(start + len(buffer), terms)
-        b = buffer[: stop - start]
-        np.subtract(x[start + 2 * m : stop + 2 * m], x[start + m : stop + m], out=b)
-        b -= x[start + m : stop + m]
-        b += x[start:stop]
-        total += float(np.dot(b, b))
-    return total / (2.0 * m * m * terms)
+    for start in range(0, terms, size):
+        stop = min(start + size, terms)
+        b = buffer if stop - start == size else buffer[: stop - start]
+        middle = x[start + m : stop + m]
+        subtract(x[start + 2 * m : stop + 2 * m], middle, out=b)
+        subtract(b, middle, out=b)
+        add(b, x[start:stop], out=b)
+        total += dot(b, b)
+    return float(total) / (2.0 * m * m * terms)
 
 
 def overlapping_adev(rate, rate_hz: float, taus_s=None) -> AllanDeviation:

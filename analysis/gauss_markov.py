@@ -14,8 +14,9 @@ instabilities with a 6-state Kalman filter: ``x_k = F x_(k-1) + w_k``,
 
 Every matrix is diagonal, so the filter is one scalar filter per channel, and
 its gain does not depend on the data: the Riccati recursion converges to a
-steady-state gain. :func:`track` runs the exact time-varying filter sample
-by sample while the gain still changes (vectorised over channels), then the
+steady-state gain. :func:`track` computes the exact gain sequence while it
+still changes (a scalar recursion per distinct parameter set), solves the
+time-varying state recursion over that stretch in closed form, then runs the
 remaining samples, where the filter is linear and time-invariant to machine
 precision, through ``scipy.signal.lfilter``. It agrees with
 ``filterpy.kalman.KalmanFilter`` run the same way (tested to 1e-9).
@@ -76,25 +77,59 @@ class TrackResult:
     convergence_s: np.ndarray
 
 
-def _gains(model: FilterModel, n: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """Gains and posterior variances while they still change, then the steady values.
-
-    Returns (gains (k, c), variances (k, c), k) with row k-1 the first
-    stationary one (k <= n)."""
-    phi, q, r = model.phi, model.q, model.r
-    p = model.p0.copy()
+def _scalar_gains(phi: float, q: float, r: float, p0: float, n: int) -> tuple[list[float], list[float]]:
+    """Gains and posterior variances of one scalar filter until the gain stops
+    changing (or n samples). Plain floats: this loop is the filter's only
+    per-sample Python work."""
     gains, variances = [], []
-    previous = None
+    p, previous = p0, -1.0
     for _ in range(n):
         prior = phi * phi * p + q
         gain = prior / (prior + r)
         p = (1.0 - gain) * prior
         gains.append(gain)
         variances.append(p)
-        if previous is not None and np.all(np.abs(gain - previous) <= GAIN_CONVERGED * gain):
+        if abs(gain - previous) <= GAIN_CONVERGED * gain:
             break
         previous = gain
-    return np.array(gains), np.array(variances), len(gains)
+    return gains, variances
+
+
+def _gains(model: FilterModel, n: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Per-sample gains and posterior variances (k, channels) while they still
+    change; row k-1 is stationary for every channel. Channels with the same
+    parameters share one computation; a channel that settles sooner is held at
+    its steady values, which differ from its exact ones by < 1e-15 relative."""
+    cache: dict[tuple, tuple[list[float], list[float]]] = {}
+    columns = []
+    for params in zip(model.phi, model.q, model.r, model.p0):
+        key = tuple(float(v) for v in params)
+        if key not in cache:
+            cache[key] = _scalar_gains(*key, n)
+        columns.append(cache[key])
+    k = max(len(g) for g, _ in columns)
+    gains = np.array([g + g[-1:] * (k - len(g)) for g, _ in columns]).T
+    variances = np.array([v + v[-1:] * (k - len(v)) for _, v in columns]).T
+    return gains, variances, k
+
+
+def _transient_states(a: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Solve x_i = a_i x_(i-1) + u_i from x_(-1) = 0, (k, channels), without a
+    per-sample loop: x_i = A_i sum_(j<=i) u_j / A_j with A the running product
+    of a, in blocks short enough that A stays far from under- or overflow."""
+    log_a = np.log(a)
+    worst = np.cumsum(log_a.min(axis=1))
+    out = np.empty_like(u)
+    x = np.zeros(u.shape[1])
+    start, k = 0, len(a)
+    while start < k:
+        base = worst[start - 1] if start else 0.0
+        stop = min(max(int(np.searchsorted(-worst, -(base - 600.0), side="right")), start + 1), k)
+        product = np.exp(np.cumsum(log_a[start:stop], axis=0))
+        out[start:stop] = product * (x + np.cumsum(u[start:stop] / product, axis=0))
+        x = out[stop - 1]
+        start = stop
+    return out
 
 
 def track(z, rate_hz: float, sigma, tau_s, noise_density) -> TrackResult:
@@ -108,11 +143,9 @@ def track(z, rate_hz: float, sigma, tau_s, noise_density) -> TrackResult:
     model = FilterModel(*(np.broadcast_to(a, (c,)).copy() for a in (model.phi, model.q, model.r, model.p0)))
     gains, variances, k = _gains(model, n)
     estimate = np.empty((n, c))
-    x = np.zeros(c)
-    for i in range(k):  # time-varying part, exactly as the filter runs
-        x = model.phi * x
-        x = x + gains[i] * (z2[i] - x)
-        estimate[i] = x
+    # time-varying part, exactly as the filter runs: x_i = phi (1 - K_i) x_(i-1) + K_i z_i
+    estimate[:k] = _transient_states(model.phi * (1.0 - gains), gains * z2[:k])
+    x = estimate[k - 1]
     variance = np.empty((n, c))
     variance[:k] = variances
     if k < n:

@@ -87,3 +87,16 @@ def test_parameters_must_be_positive():
         track(np.zeros((10, 1)), FS, 0.0, 1.0, 1e-3)
     with pytest.raises(ValueError, match="positive"):
         track(np.zeros((10, 1)), FS, 1.0, 1.0, 0.0)
+
+
+def test_time_varying_stretch_is_solved_exactly_even_with_tiny_coefficients():
+    from analysis.gauss_markov import _transient_states
+
+    rng = np.random.default_rng(4)
+    a = np.exp(-rng.uniform(0, 7, (3000, 2)))  # down to 1e-3: the running product spans 1e-9000
+    u = rng.normal(0, 1, (3000, 2))
+    x, want = np.zeros(2), np.empty_like(u)
+    for i in range(len(a)):
+        x = a[i] * x + u[i]
+        want[i] = x
+    assert np.allclose(_transient_states(a, u), want, rtol=1e-10, atol=1e-12)
