@@ -13,7 +13,13 @@ wrong by orders of magnitude. Input is cast to float64 first. Memory: one
 float64 copy of a channel plus a fixed chunk buffer; BLAS is pinned to one
 thread (many-threaded dot products inside per-tau loops were measured to
 stall a 2-core machine). Sharing the taus between two threads was measured
-here to gain 6 %: the loop is bound by memory bandwidth, so it stays serial. Confidence intervals are not computed yet.
+here to gain 6 %: the loop is bound by memory bandwidth, so it stays serial.
+
+Confidence intervals: chi-square with the equivalent degrees of freedom of
+NIST SP 1065 (its simple approximations per noise type), the noise type at
+each tau identified by the lag-1 autocorrelation method. On the Stable32 OCXO
+reference they reproduce Stable32's 68.3 % bounds to within 4e-3 (Greenhall's
+exact EDF algorithm, which Stable32 1.60 uses, would come closer).
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import chi2
 from threadpoolctl import threadpool_limits
 
 CHUNK = 1 << 13  # second differences evaluated at once: 64 KiB, measured fastest here (5.1 s vs 6-7 s for 16-64 Ki)
@@ -29,10 +36,17 @@ CHUNK = 1 << 13  # second differences evaluated at once: 64 KiB, measured fastes
 @dataclass(frozen=True, eq=False)
 class AllanDeviation:
     """``taus_s`` (k,) averaging times used, s; ``adev`` (k,) or (k, channels)
-    in the unit of the input; ``n_terms`` (k,) second differences averaged."""
+    in the unit of the input, with the 68.3 % confidence bounds ``low`` and
+    ``high``, the equivalent degrees of freedom ``edf`` and the noise-type
+    exponent ``alpha`` used for them (same shape); ``n_terms`` (k,) second
+    differences averaged."""
 
     taus_s: np.ndarray
     adev: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    edf: np.ndarray
+    alpha: np.ndarray
     n_terms: np.ndarray
 
 
@@ -77,18 +91,75 @@ def _avar(x: np.ndarray, m: int, buffer: np.ndarray) -> float:
     return float(total) / (2.0 * m * m * terms)
 
 
-def overlapping_adev(rate, rate_hz: float, taus_s=None) -> AllanDeviation:
-    """Overlapping Allan deviation of ``rate`` (n,) or (n, channels) sampled at ``rate_hz``."""
+def edf_overlapping(n_phase: int, m: int, alpha: int) -> float:
+    """Equivalent degrees of freedom of the overlapping Allan variance for
+    power-law noise of exponent ``alpha`` (2 white PM ... -2 random-walk FM;
+    for rate data of an IMU: 0 white rate noise, -1 flicker, -2 rate random
+    walk), ``n_phase`` integrated points, averaging factor ``m``: the
+    approximations of NIST SP 1065 sec. 5.2.3 (Howe, Allan and Barnes)."""
+    n = float(n_phase)
+    if alpha >= 2:
+        return (n + 1) * (n - 2 * m) / (2 * (n - m))
+    if alpha == 1:
+        return float(np.exp(np.sqrt(np.log((n - 1) / (2 * m)) * np.log((2 * m + 1) * (n - 1) / 4))))
+    if alpha == 0:
+        return (3 * (n - 1) / (2 * m) - 2 * (n - 2) / n) * 4 * m * m / (4 * m * m + 5)
+    if alpha == -1:
+        return 2 * (n - 2) / (2.3 * n - 4.9) if m == 1 else 5 * n * n / (4 * m * (n + 3 * m))
+    return (n - 2) / m * ((n - 1) ** 2 - 3 * m * (n - 1) + 4 * m * m) / (n - 3) ** 2
+
+
+def noise_exponent(x: np.ndarray, m: int, previous: int = 0) -> int:
+    """Power-law exponent alpha of rate (frequency) data at averaging factor m
+    by the lag-1 autocorrelation method (Riley and Greenhall, 2004), from the
+    integrated series ``x`` (:func:`_integrated`): average in blocks of m
+    (differences of x at stride m, so this costs n/m), difference until the
+    lag-1 autocorrelation r1 gives delta = r1 / (1 + r1) < 0.25 (at most
+    twice), alpha = -2 (delta + d). With fewer than 32 blocks the previous
+    tau's exponent is kept."""
+    blocks = (len(x) - 1) // m
+    if blocks < 32:
+        return previous
+    z = np.diff(x[: blocks * m + 1 : m]) / m
+    for d in range(3):
+        z = z - z.mean()
+        r1 = float(np.dot(z[:-1], z[1:]) / np.dot(z, z)) if np.any(z) else 0.0
+        delta = r1 / (1.0 + r1)
+        if delta < 0.25 or d == 2:
+            return int(np.clip(round(-2.0 * (delta + d)), -2, 2))
+        z = np.diff(z)
+    return previous  # not reached
+
+
+def _bounds(adev: float, edf: float, confidence: float = 0.683) -> tuple[float, float]:
+    """Chi-square confidence interval of a deviation with ``edf`` degrees of freedom."""
+    lo_q, hi_q = chi2.ppf(0.5 + confidence / 2, edf), chi2.ppf(0.5 - confidence / 2, edf)
+    return adev * float(np.sqrt(edf / lo_q)), adev * float(np.sqrt(edf / hi_q))
+
+
+def overlapping_adev(rate, rate_hz: float, taus_s=None, alpha=None) -> AllanDeviation:
+    """Overlapping Allan deviation of ``rate`` (n,) or (n, channels) sampled at
+    ``rate_hz``, with 68.3 % confidence intervals. ``alpha`` fixes the noise
+    exponent per tau (an int or one per tau, as Stable32 lists it); by default
+    it is identified from the data at every tau."""
     y = np.asarray(rate)
     single = y.ndim == 1
     y2 = y.reshape(len(y), -1)
     m = averaging_factors(len(y2), rate_hz, taus_s)
-    out = np.empty((len(m), y2.shape[1]))
+    shape = (len(m), y2.shape[1])
+    out, low, high, edf, alphas = (np.empty(shape) for _ in range(5))
+    given = None if alpha is None else np.broadcast_to(np.asarray(alpha, dtype=int), (len(m),))
     buffer = np.empty(min(CHUNK, len(y2)))
     with threadpool_limits(limits=1):
         for c in range(y2.shape[1]):
             x = _integrated(y2[:, c])
+            a = 0
             for k, mk in enumerate(m):
                 out[k, c] = np.sqrt(_avar(x, int(mk), buffer))
+                a = int(given[k]) if given is not None else noise_exponent(x, int(mk), a)
+                alphas[k, c] = a
+                edf[k, c] = edf_overlapping(len(x), int(mk), a)
+                low[k, c], high[k, c] = _bounds(out[k, c], edf[k, c])
             del x
-    return AllanDeviation(m / rate_hz, out[:, 0] if single else out, len(y2) + 1 - 2 * m)
+    pick = (lambda v: v[:, 0]) if single else (lambda v: v)
+    return AllanDeviation(m / rate_hz, pick(out), pick(low), pick(high), pick(edf), pick(alphas), len(y2) + 1 - 2 * m)

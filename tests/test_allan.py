@@ -67,3 +67,27 @@ def test_large_bias_float32_input_matches_a_long_double_reference():
     d = x32[2 * mk:] - 2 * x32[mk:-mk] + x32[: -2 * mk]
     naive = math.sqrt(float(np.sum(d * d)) / (2.0 * mk * mk * len(d)))
     assert naive > 10 * ours[-1]
+
+
+@pytest.mark.skipif(not REFERENCE.exists(), reason="shared/reference not laid beside the checkout")
+def test_confidence_intervals_match_stable32_with_its_noise_types():
+    f = np.loadtxt(REFERENCE / "ocxo_frequency.txt", comments="#")
+    ref = np.loadtxt(REFERENCE / "oadev_octave.txt", comments="#")
+    ours = overlapping_adev(f / 1e7 - 1, 1.0, ref[:, 1], alpha=ref[:, 3].astype(int))
+    # SP 1065's simple EDF against Stable32's Greenhall EDF, plus the ~1e-3 normalisation difference
+    assert np.max(np.abs(ours.low / ref[:, 4] - 1)) < 7e-3
+    assert np.max(np.abs(ours.high / ref[:, 6] - 1)) < 7e-3
+    identified = overlapping_adev(f / 1e7 - 1, 1.0, ref[:, 1])
+    assert np.mean(identified.alpha == ref[:, 3]) >= 0.6  # noise identification mostly agrees with Stable32's
+
+
+def test_white_noise_is_identified_and_its_interval_covers_truth():
+    rng = np.random.default_rng(5)
+    sigma, fs = 0.01, 100.0
+    hits = []
+    for _ in range(40):
+        r = overlapping_adev(rng.normal(0, sigma, 20_000), fs, np.array([0.01, 0.1, 1.0, 10.0]))
+        truth = sigma / np.sqrt(r.taus_s * fs)  # white rate noise: sigma / sqrt(m)
+        hits.append((r.low <= truth) & (truth <= r.high))
+        assert np.all(r.alpha[:3] == 0)
+    assert np.mean(hits) == pytest.approx(0.683, abs=0.08)
