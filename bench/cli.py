@@ -1,8 +1,9 @@
-"""The ``bench`` command line: run, plan, analyze, runs, show."""
+"""The ``bench`` command line: run, plan, analyze, noise, export, runs, show."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import sys
@@ -89,9 +90,31 @@ def cmd_run(args) -> int:
     if result.status != "complete":
         print(f"reason: {result.reason}", file=sys.stderr)
         return EXIT_INTERRUPTED if "Ctrl-C" in result.reason else EXIT_ABORTED
+    code = EXIT_OK
     if "calibration" in plan.procedure.analyses:
-        return _calibrate_run(outcome.path, None, full_g=False)
+        code = max(code, _calibrate_run(outcome.path, None, full_g=False))
+    if "noise" in plan.procedure.analyses:
+        code = max(code, _noise_run(outcome.path, None, {}))
+    return code
+
+
+def _noise_run(path, out_dir, calibrations) -> int:
+    from bench.noise import analyze_noise
+    from reports.noise_summary import format_noise_summary
+
+    for r in analyze_noise(path, out_dir, calibrations):
+        doc = json.loads(r.path.read_text())
+        print(format_noise_summary(f"noise of {r.imu} (DUT {r.serial}), {r.duration_s:.0f} s at {r.rate_hz:g} Hz -> {r.path}",
+                                   doc["channels"]))
     return EXIT_OK
+
+
+def cmd_noise(args) -> int:
+    calibrations = {}
+    for item in args.calibration or []:
+        imu, _, file = item.rpartition("=")
+        calibrations[imu or "imu1"] = file
+    return _noise_run(Path(args.run), args.out, calibrations)
 
 
 def _calibrate_run(path, out_dir, full_g: bool) -> int:
@@ -221,6 +244,13 @@ def build_parser() -> argparse.ArgumentParser:
     analyze.add_argument("--height", type=float, default=0.0, help="CSV only: site height, m")
     analyze.add_argument("--dut", default="recording", help="CSV only: the DUT serial (default: 'recording')")
     analyze.set_defaults(func=cmd_analyze)
+
+    noise = sub.add_parser("noise", help="Allan deviation, noise terms and Kalman bias tracking of a static run")
+    noise.add_argument("run")
+    noise.add_argument("--out", help="folder for SERIAL/noise.json (default: beside the run, named after it)")
+    noise.add_argument("--calibration", action="append", metavar="[IMU=]FILE",
+                       help="calibration.json to compensate an IMU's outputs before tracking (default IMU: imu1)")
+    noise.set_defaults(func=cmd_noise)
 
     export = sub.add_parser("export", help="write one IMU of a run as a recording CSV (docs/csv-import.md)")
     export.add_argument("run")

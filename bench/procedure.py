@@ -24,7 +24,7 @@ from bench.schema import read_axis, read_rotation
 from bench.yamlfile import Node, load_file
 
 STEP_KINDS = ("position", "rate", "wait", "prompt")
-ANALYSES = ("calibration",)  # run by `bench run` at the end of a complete run
+ANALYSES = ("calibration", "noise")  # run by `bench run` at the end of a complete run
 CONSTRUCTS = ("sweep", "repeat", "include")
 
 _SETTLE_FIELDS = ["tolerance", "time", "timeout"]

@@ -4,6 +4,7 @@
 procedure: static
 description: 2 h static recording for stochastic error characterisation
 tags: [noise]
+analyses: [noise]
 steps:
   - position:
       name: level, z up

@@ -1,0 +1,159 @@
+"""Stochastic characterisation of a stored static run.
+
+For every IMU: the longest completed static step (a `noise`-tagged one if
+there is any), its six channels over the record window; the overlapping
+Allan deviation with confidence intervals; the noise terms and Gauss-Markov
+parameters fitted to it, the correlation time also from the autocorrelation;
+then the paper's 6-state Kalman filter run over the record with the fitted
+parameters, its convergence times and the residuals before and after removing
+the tracked bias. Written as ``OUT/SERIAL/noise.json`` and stored under
+``/analysis/noise/IMU`` in the run file.
+
+Measurements for the filter are the compensated outputs minus the reference
+inputs when a calibration (``calibration.json``) is given; otherwise the
+outputs minus their mean over the window, which at one static position
+differs from that only by the scale factors (~1 %) acting on the noise.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from analysis.allan import AllanDeviation, overlapping_adev
+from analysis.error_model import compensate
+from analysis.gauss_markov import TrackResult, track
+from analysis.noise_terms import NoiseTerms, correlation_time_acf, fit_noise_terms
+from analysis.reference import step_reference
+from bench import __version__
+from bench.analyze import _chain_and_site, dut_serials
+from bench.errors import RunFileError
+from bench.runstore import open_run, write_analysis
+from reports.calibration_file import read_calibration, write_json_atomic
+
+CHANNELS = ("gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z")
+DECIMATE_HZ = 10.0  # rate at which the Kalman estimates are stored
+
+
+@dataclass(frozen=True, eq=False)
+class NoiseAnalysis:
+    imu: str
+    serial: str
+    step: str
+    rate_hz: float
+    duration_s: float
+    allan: AllanDeviation
+    terms: tuple[NoiseTerms, ...]
+    acf_tau_s: np.ndarray
+    kalman: TrackResult
+    residual_before: np.ndarray
+    residual_after: np.ndarray
+    path: Path | None = None
+
+
+def _static_window(f, imu: str):
+    best = None
+    for key in sorted(f["steps"]):
+        g = f["steps"][key]
+        a = g.attrs
+        if a["status"] != "complete" or a["kind"] not in ("position", "wait"):
+            continue
+        length = float(a["record_end"]) - float(a["record_start"])
+        if not length > 0 or "imu" not in g or imu not in g["imu"]:
+            continue
+        score = ("noise" in json.loads(a["tags"]), length)
+        if best is None or score > best[0]:
+            best = (score, key)
+    if best is None:
+        raise RunFileError(f"the run has no completed static step with a record window for {imu}")
+    return best[1]
+
+
+def noise_of_imu(path, imu: str, calibration_path=None) -> NoiseAnalysis:
+    with open_run(path) as f:
+        key = _static_window(f, imu)
+        g = f["steps"][key]
+        a = g.attrs
+        window = (float(a["record_start"]), float(a["record_end"]))
+        ig = g["imu"][imu]
+        t = ig["time"][()]
+        lo, hi = np.searchsorted(t, window[0], "left"), np.searchsorted(t, window[1], "right")
+        gyro, accel = ig["gyro"][lo:hi], ig["accel"][lo:hi]
+        rate_hz = float(ig.attrs["sample_rate_hz"])
+        if calibration_path is not None:
+            chain, site = _chain_and_site(f)
+            table = g["table"]
+            ref = step_reference(chain, site, np.array(ig.attrs["mount"]), np.array(f["imus"][imu].attrs["lever_arm_m"]),
+                                 table["time"][()], table["angle"][()], table["rate"][()], window)
+        label = f"{int(a['index'])}: {a['name']}"
+    data = np.hstack([gyro, accel])
+    if len(data) < 100:
+        raise RunFileError(f"{path}: step {label} holds only {len(data)} samples of {imu}; too few for noise analysis")
+    allan = overlapping_adev(data, rate_hz)
+    terms = tuple(fit_noise_terms(allan, c) for c in range(6))
+    acf = np.array([correlation_time_acf(data[:, c], rate_hz) for c in range(6)])
+    if calibration_path is not None:
+        omega, force = compensate(read_calibration(calibration_path), gyro, accel)
+        z = np.hstack([omega - ref.omega, force - ref.force])
+    else:
+        z = data - data.mean(axis=0)
+    sigma = np.array([tt.gm_sigma for tt in terms])
+    tau = np.array([tt.gm_tau for tt in terms])
+    density = np.array([tt.noise_density for tt in terms])
+    if np.any(sigma <= 0) or np.any(tau <= 0) or np.any(density <= 0):
+        bad = [CHANNELS[c] for c in range(6) if sigma[c] <= 0 or tau[c] <= 0 or density[c] <= 0]
+        raise RunFileError(f"{path}: no Gauss-Markov bias and white noise found in {', '.join(bad)} of {imu}: nothing to track")
+    kalman = track(z, rate_hz, sigma, tau, density)
+    before = np.sqrt(np.mean(z**2, axis=0))
+    after = np.sqrt(np.mean((z - kalman.estimate) ** 2, axis=0))
+    return NoiseAnalysis(imu, "", label, rate_hz, len(data) / rate_hz, allan, terms, acf, kalman, before, after)
+
+
+def analyze_noise(path, out_dir=None, calibrations: dict[str, str] | None = None) -> list[NoiseAnalysis]:
+    """Noise analysis of every IMU of a static run; writes ``OUT/SERIAL/noise.json``
+    and ``/analysis/noise/IMU``."""
+    path = Path(path)
+    out_dir = Path(out_dir) if out_dir is not None else path.with_suffix("")
+    serials = dut_serials(path)
+    with open_run(path) as f:
+        run_id = str(f.attrs["run_id"])
+    results = []
+    for imu, serial in serials.items():
+        r = noise_of_imu(path, imu, (calibrations or {}).get(imu))
+        doc = noise_document(r, serial, run_id)
+        json_path = write_json_atomic(out_dir / serial / "noise.json", doc)
+        step = max(1, int(round(r.rate_hz / DECIMATE_HZ)))
+        write_analysis(path, "noise", imu, {"noise_json": json.dumps(doc), "software_version": __version__}, {
+            "taus_s": r.allan.taus_s, "adev": r.allan.adev, "adev_low": r.allan.low, "adev_high": r.allan.high,
+            "edf": r.allan.edf, "alpha": r.allan.alpha,
+            "kalman_time_s": np.arange(0, len(r.kalman.estimate), step) / r.rate_hz,
+            "kalman_estimate": r.kalman.estimate[::step], "kalman_sigma": np.sqrt(r.kalman.variance[::step]),
+        })
+        results.append(NoiseAnalysis(**{**r.__dict__, "serial": serial, "path": json_path}))
+    return results
+
+
+def noise_document(r: NoiseAnalysis, serial: str, run_id: str) -> dict:
+    """Everything of a noise analysis as JSON, SI (``terms``) and the field's units (``summary``)."""
+    from reports.noise_summary import field_units
+
+    return {
+        "format": "bench-noise", "version": 1, "dut": serial, "run_id": run_id, "software_version": __version__,
+        "step": r.step, "rate_hz": r.rate_hz, "duration_s": r.duration_s,
+        "channels": {
+            name: {
+                "terms_si": asdict(r.terms[c]), "noise_density_si": r.terms[c].noise_density,
+                "allan_floor_over_0664_si": r.terms[c].allan_floor_over_0664,
+                "correlation_time_acf_s": None if math.isnan(r.acf_tau_s[c]) else float(r.acf_tau_s[c]),
+                "kalman_convergence_s": float(r.kalman.convergence_s[c]),
+                "kalman_steady_sigma_si": float(math.sqrt(r.kalman.steady_variance[c])),
+                "residual_rms_before_si": float(r.residual_before[c]), "residual_rms_after_si": float(r.residual_after[c]),
+                "summary": field_units(name, r.terms[c]),
+            }
+            for c, name in enumerate(CHANNELS)
+        },
+    }
