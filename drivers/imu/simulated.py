@@ -55,6 +55,7 @@ class SimulatedImu:
         self._accel_noise = TriadNoise(model.accel_stochastic, sample_rate_hz, accel_seed)
         self._t0: float | None = None
         self._next = 0  # index of the next sample to deliver
+        self.truth_bias: list[np.ndarray] | None = None  # set to [] to keep the true Gauss-Markov biases (n, 6)
 
     def start(self) -> None:
         if self._t0 is None:
@@ -88,8 +89,11 @@ class SimulatedImu:
         omega, force = self.world.imu_inputs(t, self.mount, self.lever_arm)
         gyro, accel = self.model.deterministic_outputs(omega, force)
         if self.noise:
-            gyro += self._gyro_noise.bias_block(n) + self._gyro_noise.white_block(n)
-            accel += self._accel_noise.bias_block(n) + self._accel_noise.white_block(n)
+            gyro_bias, accel_bias = self._gyro_noise.bias_block(n), self._accel_noise.bias_block(n)
+            if self.truth_bias is not None:
+                self.truth_bias.append(np.hstack([gyro_bias, accel_bias]))
+            gyro += gyro_bias + self._gyro_noise.white_block(n)
+            accel += accel_bias + self._accel_noise.white_block(n)
             gyro = self._gyro_noise.quantise(gyro)
             accel = self._accel_noise.quantise(accel)
         return ImuSamples(
