@@ -8,6 +8,7 @@ goes; the layout is documented in ``docs/run-format.md`` and is a contract.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import uuid
@@ -337,3 +338,33 @@ def write_analysis(path: str | Path, name: str, imu: str, attrs: dict, tables: d
         g.attrs.update({"analysed_utc": utc_now(), **attrs})
         for key, value in tables.items():
             g.create_dataset(key, data=value)
+
+
+def read_analysis(path: str | Path, name: str) -> dict[str, dict]:
+    """{imu: {attribute: value}} of ``/analysis/NAME`` ({} when absent)."""
+    with open_run(path) as f:
+        group = f.get("analysis", {}).get(name) if "analysis" in f else None
+        if group is None:
+            return {}
+        return {imu: {k: _plain(v) for k, v in g.attrs.items()} for imu, g in group.items()}
+
+
+def read_analysis_tables(path: str | Path, name: str, imu: str) -> dict[str, np.ndarray]:
+    with open_run(path) as f:
+        if "analysis" not in f or name not in f["analysis"] or imu not in f["analysis"][name]:
+            return {}
+        return {k: ds[()] for k, ds in f["analysis"][name][imu].items()}
+
+
+def mark_failed(path: str | Path, reason: str) -> None:
+    """Mark a finished run ``failed`` (its acceptance record could not be stored)."""
+    with h5py.File(path, "a") as f:
+        f.attrs.update(status="failed", abort_reason=reason)
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
