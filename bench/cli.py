@@ -1,4 +1,4 @@
-"""The ``bench`` command line: run, plan, analyze, noise, export, runs, show."""
+"""The ``bench`` command line: run, plan, analyze, noise, report, export, runs, show."""
 
 from __future__ import annotations
 
@@ -63,22 +63,57 @@ def cmd_plan(args) -> int:
     return EXIT_OK
 
 
+def resolve_serials(config, duts: list[str] | None, ask=None) -> list[str]:
+    """DUT serials, one per IMU: from ``--dut``, else asked for with ``ask(imu,
+    default)`` (a terminal on hardware), else the station's. Duplicates are refused."""
+    if duts:
+        if len(duts) != len(config.imus):
+            raise BenchError(f"--dut was given {len(duts)} time(s); station {config.name} has {len(config.imus)} IMU(s)")
+        serials = list(duts)
+    elif ask is not None:
+        serials = [ask(imu.name, imu.serial) for imu in config.imus]
+    else:
+        serials = [imu.serial for imu in config.imus]
+    seen = {}
+    for imu, serial in zip(config.imus, serials):
+        if not serial.strip():
+            raise BenchError(f"IMU {imu.name} has no serial number")
+        if serial in seen:
+            raise BenchError(f"serial {serial!r} is given to both {seen[serial]} and {imu.name}; every DUT of a batch needs its own")
+        seen[serial] = imu.name
+    return serials
+
+
+def _ask_serial(imu: str, default: str) -> str:
+    from bench.operator import OperatorCancelled
+
+    sys.stderr.write(f"DUT serial for {imu} [{default}] (q to cancel): ")
+    sys.stderr.flush()
+    answer = sys.stdin.readline()
+    if answer == "" or answer.strip().lower() == "q":
+        raise OperatorCancelled(f"the operator cancelled at the serial prompt for {imu}")
+    return answer.strip() or default
+
+
 def cmd_run(args) -> int:
     from dataclasses import replace
 
-    from bench.operator import AutoOperator, TerminalOperator
+    from bench.operator import AutoOperator, OperatorCancelled, TerminalOperator
     from bench.progress import Progress
     from bench.runner import run_plan
 
     plan = _compile(args)
     if not plan.ok:
         raise PlanRefused(list(plan.violations))
+    limits = _load_limits(args.limits)
     config = plan.station
-    if args.dut:
-        if len(args.dut) != len(config.imus):
-            raise BenchError(f"--dut was given {len(args.dut)} time(s); station {config.name} has {len(config.imus)} IMU(s)")
-        config = replace(config, imus=tuple(replace(imu, serial=s) for imu, s in zip(config.imus, args.dut)))
-        plan = replace(plan, station=config)
+    interactive = not config.simulated and sys.stdin.isatty()
+    try:
+        serials = resolve_serials(config, args.dut, _ask_serial if interactive and not args.dut else None)
+    except OperatorCancelled as exc:
+        return _cancelled_before_start(plan, args, limits, str(exc))
+    config = replace(config, imus=tuple(replace(imu, serial=s) for imu, s in zip(config.imus, serials)))
+    plan = replace(plan, station=config)
     has_prompts = any(s.kind == "prompt" for s in plan.steps)
     if not config.simulated and has_prompts and not args.yes and not sys.stdin.isatty():
         raise BenchError("the procedure has prompts but there is no terminal to answer them; use --yes to answer them automatically")
@@ -87,15 +122,76 @@ def cmd_run(args) -> int:
     outcome = run_plan(plan, args.out, operator, seed=args.seed, operator_name=args.operator or "", progress=progress)
     result = outcome.result
     print(f"run {outcome.run_id}: {result.status}, {result.steps_completed}/{len(plan.steps)} steps -> {outcome.path}")
+    code = EXIT_OK
     if result.status != "complete":
         print(f"reason: {result.reason}", file=sys.stderr)
-        return EXIT_INTERRUPTED if "Ctrl-C" in result.reason else EXIT_ABORTED
-    code = EXIT_OK
-    if "calibration" in plan.procedure.analyses:
-        code = max(code, _calibrate_run(outcome.path, None, full_g=False))
-    if "noise" in plan.procedure.analyses:
-        code = max(code, _noise_run(outcome.path, None, {}))
+        code = EXIT_INTERRUPTED if "Ctrl-C" in result.reason else EXIT_ABORTED
+    else:
+        if "calibration" in plan.procedure.analyses:
+            code = max(code, _calibrate_run(outcome.path, None, full_g=False))
+        if "noise" in plan.procedure.analyses:
+            code = max(code, _noise_run(outcome.path, None, {}))
+    if limits is not None or (result.status == "complete" and plan.procedure.analyses):
+        code = max(code, _report(outcome.path, limits, args.operator))
     return code
+
+
+def _load_limits(path):
+    if path is None:
+        return None
+    from reports.limits import load_limits
+
+    return load_limits(path)
+
+
+def _cancelled_before_start(plan, args, limits, reason: str) -> int:
+    """The operator cancelled before anything ran: an aborted run file with no
+    steps, and with --limits its aborted acceptance record."""
+    from bench.runstore import RunMeta, RunWriter, new_run_id
+
+    run_id = new_run_id()
+    path = Path(args.out) / f"{run_id}.h5"
+    writer = RunWriter(path, plan, RunMeta(run_id, "hardware", __version__, args.operator or ""))
+    writer.finish("aborted", reason)
+    print(f"run {run_id}: aborted before the first step ({reason}) -> {path}", file=sys.stderr)
+    if limits is not None:
+        _report(path, limits, args.operator)
+    return EXIT_ABORTED
+
+
+def _report(path, limits, operator) -> int:
+    """Write report.json (atomically, first) and report.html; print the outcome
+    only once the record is stored. A record that cannot be stored fails the run."""
+    from bench.runstore import mark_failed
+    from reports.acceptance import evaluate, write_record
+    from reports.html_report import write_report
+    from reports.limits import Limits
+
+    path = Path(path)
+    limits = limits or Limits("(none)", "", "", "", ())
+    record = evaluate(path, limits, operator)
+    out_dir = path.with_suffix("")
+    try:
+        stored = write_record(record, out_dir / "report.json")
+    except OSError as exc:
+        reason = f"the acceptance record could not be written: {exc}"
+        try:
+            mark_failed(path, reason)
+        except OSError:
+            pass
+        print(f"bench: FAILED: {reason}; no result is valid for this run", file=sys.stderr)
+        return EXIT_ABORTED
+    html = write_report(path, record, out_dir)
+    for d in record.duts:
+        counts = {o: sum(m.outcome == o for m in d.measurements) for o in ("pass", "marginal", "fail", "not measured")}
+        print(f"DUT {d.serial}: {d.outcome.upper()}  ({', '.join(f'{n} {o}' for o, n in counts.items())})")
+        for m in d.measurements:
+            if m.outcome in ("fail", "marginal"):
+                margin = "-" if m.margin is None else f"{m.margin:.4g}"
+                value = "not measured" if m.value is None else f"{m.value:.5g}"
+                print(f"  {m.outcome:<9} {m.name:<28} {value:>12} {m.unit:<16} margin {margin}")
+    print(f"batch {record.outcome.upper()}: record {stored}, report {html}")
+    return EXIT_OK if record.outcome in ("pass", "marginal", "not evaluated") else EXIT_ABORTED
 
 
 def _noise_run(path, out_dir, calibrations) -> int:
@@ -115,6 +211,10 @@ def cmd_noise(args) -> int:
         imu, _, file = item.rpartition("=")
         calibrations[imu or "imu1"] = file
     return _noise_run(Path(args.run), args.out, calibrations)
+
+
+def cmd_report(args) -> int:
+    return _report(Path(args.run), _load_limits(args.limits), args.operator)
 
 
 def _calibrate_run(path, out_dir, full_g: bool) -> int:
@@ -228,6 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--operator", help="operator name stored with the run")
     run.add_argument("--dut", action="append", help="DUT serial number, once per IMU in station order")
     run.add_argument("--yes", action="store_true", help="answer prompts automatically on hardware")
+    run.add_argument("--limits", help="acceptance limits file: write report.json and report.html with PASS/FAIL")
     run.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     run.set_defaults(func=cmd_run)
 
@@ -244,6 +345,12 @@ def build_parser() -> argparse.ArgumentParser:
     analyze.add_argument("--height", type=float, default=0.0, help="CSV only: site height, m")
     analyze.add_argument("--dut", default="recording", help="CSV only: the DUT serial (default: 'recording')")
     analyze.set_defaults(func=cmd_analyze)
+
+    report = sub.add_parser("report", help="acceptance record (report.json) and HTML report of a run")
+    report.add_argument("run")
+    report.add_argument("--limits", help="acceptance limits file (reports/limits/*.yaml)")
+    report.add_argument("--operator", help="operator signing off (default: the run's)")
+    report.set_defaults(func=cmd_report)
 
     noise = sub.add_parser("noise", help="Allan deviation, noise terms and Kalman bias tracking of a static run")
     noise.add_argument("run")

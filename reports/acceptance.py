@@ -154,9 +154,15 @@ def evaluate(path, limits: Limits, operator: str | None = None) -> AcceptanceRec
             rows.append(Measurement(limit.name, show(value), show(sigma), limit.unit, limit.compare, show(limit.low),
                                     show(limit.high), show(limit.nominal), show(limit.tolerance), outcome, show(margin),
                                     limit.where))
-        outcome = _combine(r.outcome for r in rows) if info.status == "complete" else "aborted"
+        if info.status != "complete":
+            outcome = "aborted"
+        else:
+            outcome = _combine(r.outcome for r in rows) if rows else "not evaluated"
         duts.append(DutAcceptance(imu, serial, outcome, tuple(rows)))
-    batch = "aborted" if info.status != "complete" else _combine(d.outcome for d in duts)
+    if info.status != "complete":
+        batch = "aborted"
+    else:
+        batch = _combine(d.outcome for d in duts) if limits.limits else "not evaluated"
     return AcceptanceRecord(
         FORMAT, VERSION, batch, a["run_id"], info.shown_status, str(path), file_sha256(path),
         operator if operator is not None else a["operator"], a["station_name"], a["station_sha256"], a["procedure_name"],

@@ -70,3 +70,32 @@ def read_calibration(path: str | Path) -> ImuErrorModel:
     a, g = doc["accelerometer"], doc["gyroscope"]
     return ImuErrorModel(accel_matrix=a["matrix"], accel_bias=a["bias"], gyro_matrix=g["matrix"], gyro_bias=g["bias"],
                          g_sensitivity=g["g_sensitivity"] if g.get("g_sensitivity") is not None else np.zeros((3, 3)))
+
+
+def c_header(doc: dict) -> str:
+    """A C header with a calibration's matrices and biases, SI, for firmware.
+
+    Compensation: ``f = K_A_INV (a - B_A)``, ``w = K_G_INV (g - B_G - G_SENS f)``."""
+    import numpy as np
+
+    a, g = doc["accelerometer"], doc["gyroscope"]
+    guard = "BENCH_CALIBRATION_" + "".join(c if c.isalnum() else "_" for c in str(doc["dut"])).upper() + "_H"
+
+    def vec(name, v):
+        return f"static const double {name}[3] = {{{', '.join(f'{x:.17g}' for x in v)}}};"
+
+    def mat(name, m):
+        rows = ",\n    ".join("{" + ", ".join(f"{x:.17g}" for x in row) + "}" for row in np.asarray(m, dtype=float))
+        return f"static const double {name}[3][3] = {{\n    {rows}\n}};"
+
+    gs = g["g_sensitivity"] if g.get("g_sensitivity") is not None else np.zeros((3, 3))
+    return "\n".join([
+        f"/* IMU calibration of DUT {doc['dut']}, run {doc['run_id']}, bench {doc['software_version']}.",
+        " * SI units: specific force m/s^2, angular rate rad/s, body frame.",
+        " * Model: a = K_A f + B_A;  g = K_G w + B_G + G_SENS f.",
+        " * Compensation: f = K_A_INV (a - B_A);  w = K_G_INV (g - B_G - G_SENS f). */",
+        f"#ifndef {guard}", f"#define {guard}", "",
+        mat("K_A", a["matrix"]), mat("K_A_INV", np.linalg.inv(a["matrix"])), vec("B_A", a["bias"]), "",
+        mat("K_G", g["matrix"]), mat("K_G_INV", np.linalg.inv(g["matrix"])), vec("B_G", g["bias"]), mat("G_SENS", gs), "",
+        f"#endif /* {guard} */", "",
+    ])

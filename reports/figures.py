@@ -1,0 +1,131 @@
+"""The report's plots, drawn with matplotlib (Agg) and returned as PNG bytes."""
+
+from __future__ import annotations
+
+import io
+import math
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from analysis.noise_terms import TERMS, _basis  # noqa: E402
+
+_D, _G0 = math.pi / 180.0, 9.80665
+_COLORS = ("tab:red", "tab:green", "tab:blue")
+_TRIADS = {"accel": ("accelerometer", 1e3 / _G0, "mg"), "gyro": ("gyroscope", 1 / _D, "deg/s")}
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def step_errors(steps: dict, omega: np.ndarray, force: np.ndarray) -> bytes:
+    """Per step: |mean output - reference| raw and after compensation, per axis, log scale."""
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    idx = np.arange(len(steps["time"]))
+    dynamic = np.array([k == "dynamic" for k in steps["kind"]])
+    for ax, (triad, raw, ref, comp) in zip(axes, (("accel", steps["accel"], steps["force_ref"], force),
+                                                   ("gyro", steps["gyro"], steps["omega_ref"], omega))):
+        name, factor, unit = _TRIADS[triad]
+        for i, color in enumerate(_COLORS):
+            ax.semilogy(idx, np.abs(raw[:, i] - ref[:, i]) * factor, "o", ms=3, color=color, alpha=0.45,
+                        label=f"{'xyz'[i]} raw")
+            ax.semilogy(idx, np.maximum(np.abs(comp[:, i] - ref[:, i]) * factor, 1e-9), "s", ms=3, color=color,
+                        label=f"{'xyz'[i]} compensated")
+        if dynamic.any():
+            ax.axvspan(idx[dynamic][0] - 0.5, idx[dynamic][-1] + 0.5, color="0.93", zorder=0)
+        ax.set_ylabel(f"|{name} error| ({unit})")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(ncol=6, fontsize=7, loc="upper right")
+    axes[1].set_xlabel("step (static positions, then rate plateaus shaded)")
+    fig.suptitle("Step means against the reference: raw and compensated")
+    return _png(fig)
+
+
+def residual_bars(residuals: dict) -> bytes:
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3))
+    for ax, triad in zip(axes, ("accel", "gyro")):
+        name, factor, unit = _TRIADS[triad]
+        before = np.asarray(residuals[f"{triad}_residual_before"]) * factor
+        after = np.asarray(residuals[f"{triad}_residual_after"]) * factor
+        x = np.arange(3)
+        ax.bar(x - 0.2, before, 0.4, label="raw", color="0.6")
+        ax.bar(x + 0.2, after, 0.4, label="compensated", color="tab:blue")
+        ax.set_yscale("log")
+        ax.set_xticks(x, ["x", "y", "z"])
+        ax.set_title(f"{name} RMS error over steps ({unit})", fontsize=10)
+        ax.legend(fontsize=8)
+        ax.grid(True, axis="y", which="both", alpha=0.3)
+    return _png(fig)
+
+
+def allan(tables: dict, channels: dict, triad: str) -> bytes:
+    """Measured ADEV with its 68 % intervals, the fitted model and, for x, its components."""
+    name, factor, unit = _TRIADS[triad]
+    offset = 0 if triad == "gyro" else 3
+    tau = tables["taus_s"]
+    fig, ax = plt.subplots(figsize=(9, 5))
+    dense = np.logspace(np.log10(tau[0]), np.log10(tau[-1]), 300)
+    for i, color in enumerate(_COLORS):
+        c = offset + i
+        dev, lo, hi = tables["adev"][:, c] * factor, tables["adev_low"][:, c] * factor, tables["adev_high"][:, c] * factor
+        ax.errorbar(tau, dev, yerr=[dev - lo, hi - dev], fmt="o", ms=2.5, color=color, alpha=0.6, label=f"{'xyz'[i]} measured")
+        terms = channels[f"{triad}_{'xyz'[i]}"]["terms_si"]
+        coefficients, components = _components(terms, dense)
+        total = np.sqrt(np.sum(components, axis=0)) * factor if components else None
+        if total is not None:
+            ax.loglog(dense, total, "-", color=color, lw=1.2, label=f"{'xyz'[i]} fit")
+        if i == 0:
+            for label, comp in zip(coefficients, components):
+                ax.loglog(dense, np.sqrt(comp) * factor, "--", lw=0.9, color="0.35")
+                k = len(dense) // 2
+                ax.annotate(label, (dense[k], np.sqrt(comp[k]) * factor), fontsize=7, color="0.3")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("averaging time tau (s)")
+    ax.set_ylabel(f"Allan deviation ({unit})")
+    ax.set_title(f"{name}: overlapping Allan deviation, fitted noise terms (x components dashed)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    return _png(fig)
+
+
+def _components(terms: dict, tau: np.ndarray):
+    labels = {"quantization": "quantisation", "random_walk": "white (random walk)", "bias_instability": "flicker",
+              "rate_random_walk": "rate random walk", "rate_ramp": "rate ramp", "gauss_markov": "Gauss-Markov"}
+    values = {"quantization": terms["quantization"], "random_walk": terms["random_walk"],
+              "bias_instability": terms["bias_instability"], "rate_random_walk": terms["rate_random_walk"],
+              "rate_ramp": terms["rate_ramp"], "gauss_markov": terms["gm_sigma"]}
+    names, comps = [], []
+    for term in TERMS:
+        v = values[term]
+        if v <= 0 or (term == "gauss_markov" and terms["gm_tau"] <= 0):
+            continue
+        column = _basis(tau, terms["gm_tau"] if term == "gauss_markov" else None, (term,))[:, 0]
+        names.append(labels[term])
+        comps.append(v * v * column)
+    return names, comps
+
+
+def kalman(tables: dict, triad: str) -> bytes:
+    name, factor, unit = _TRIADS[triad]
+    offset = 0 if triad == "gyro" else 3
+    t = tables["kalman_time_s"]
+    fig, axes = plt.subplots(3, 1, figsize=(9, 6), sharex=True)
+    for i, ax in enumerate(axes):
+        est = tables["kalman_estimate"][:, offset + i] * factor
+        band = 3 * tables["kalman_sigma"][:, offset + i] * factor
+        ax.fill_between(t, est - band, est + band, color=_COLORS[i], alpha=0.2, lw=0, label="±3 sigma")
+        ax.plot(t, est, color=_COLORS[i], lw=0.7, label="estimate")
+        ax.set_ylabel(f"{'xyz'[i]} ({unit})")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    axes[-1].set_xlabel("time in the record (s)")
+    fig.suptitle(f"{name}: Kalman estimate of the Gauss-Markov bias instability")
+    return _png(fig)
