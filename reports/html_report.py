@@ -77,19 +77,22 @@ def _noise_section(path, imu: str) -> dict:
     doc = json.loads(attrs["noise_json"])
     tables = read_analysis_tables(path, "noise", imu)
     channels = doc["channels"]
-    names = list(channels)
-    rows = []
-    for term in channels[names[0]]["summary"]:
-        values = []
-        for n in names:
-            t = channels[n]["summary"].get(term)
-            values.append("-" if t is None else _fmt(t["value"]) + (f" ± {t['sigma']:.2g}" if t["sigma"] else ""))
-        rows.append({"term": term, "values": values, "unit": channels[names[0]]["summary"][term]["unit"] + (
-            " / " + channels[names[3]]["summary"][term]["unit"] if channels[names[3]]["summary"][term]["unit"] != channels[names[0]]["summary"][term]["unit"] else "")})
-    rows.append({"term": "Kalman convergence", "values": [_fmt(channels[n]["kalman_convergence_s"]) for n in names], "unit": "s"})
+    tables_out = []
+    for triad, title in (("gyro", "Gyroscopes"), ("accel", "Accelerometers")):
+        names = [n for n in channels if n.startswith(triad)]
+        rows = []
+        for term, first in channels[names[0]]["summary"].items():
+            cells = []
+            for n in names:
+                t = channels[n]["summary"][term]
+                cells.append(_fmt(t["value"]) + (f" ± {t['sigma']:.2g}" if t["sigma"] else ""))
+            rows.append({"term": term, "cells": cells, "unit": first["unit"]})
+        rows.append({"term": "tau from autocorrelation", "cells": [_fmt(channels[n]["correlation_time_acf_s"]) for n in names], "unit": "s"})
+        rows.append({"term": "Kalman convergence", "cells": [_fmt(channels[n]["kalman_convergence_s"]) for n in names], "unit": "s"})
+        tables_out.append({"title": title, "channels": names, "rows": rows})
     images = [_image(figures.allan(tables, channels, t), f"{t} Allan deviation") for t in ("gyro", "accel")]
     images += [_image(figures.kalman(tables, t), f"{t} Kalman bias estimate") for t in ("gyro", "accel")]
-    return {"noise": {"channels": names, "rows": rows}, "noise_images": images}
+    return {"noise": tables_out, "noise_images": images}
 
 
 def write_report(path, record: AcceptanceRecord, out_dir: Path) -> Path:
