@@ -40,6 +40,19 @@ DECIMATE_HZ = 10.0  # rate at which the Kalman estimates are stored
 
 
 @dataclass(frozen=True, eq=False)
+class KalmanSummary:
+    """What is kept of the filter run over a long record: per channel the
+    convergence time, the steady posterior sigma and, decimated to
+    ``DECIMATE_HZ``, the estimate and its sigma (arrays (k, 6))."""
+
+    convergence_s: np.ndarray
+    steady_sigma: np.ndarray
+    time_s: np.ndarray
+    estimate: np.ndarray
+    sigma: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
 class NoiseAnalysis:
     imu: str
     serial: str
@@ -49,10 +62,11 @@ class NoiseAnalysis:
     allan: AllanDeviation
     terms: tuple[NoiseTerms, ...]
     acf_tau_s: np.ndarray
-    kalman: TrackResult
+    kalman: KalmanSummary
     residual_before: np.ndarray
     residual_after: np.ndarray
     path: Path | None = None
+    full_tracks: tuple[TrackResult, ...] = ()  # every sample's estimate, only when asked for
 
 
 def _static_window(f, imu: str):
@@ -73,7 +87,10 @@ def _static_window(f, imu: str):
     return best[1]
 
 
-def noise_of_imu(path, imu: str, calibration_path=None) -> NoiseAnalysis:
+def noise_of_imu(path, imu: str, calibration_path=None, keep_tracks: bool = False) -> NoiseAnalysis:
+    """Noise analysis of one IMU, one channel at a time, so that a long record
+    is never held in memory whole (a few copies of one channel at most)."""
+    model = read_calibration(calibration_path) if calibration_path is not None else None
     with open_run(path) as f:
         key = _static_window(f, imu)
         g = f["steps"][key]
@@ -81,36 +98,60 @@ def noise_of_imu(path, imu: str, calibration_path=None) -> NoiseAnalysis:
         window = (float(a["record_start"]), float(a["record_end"]))
         ig = g["imu"][imu]
         t = ig["time"][()]
-        lo, hi = np.searchsorted(t, window[0], "left"), np.searchsorted(t, window[1], "right")
-        gyro, accel = ig["gyro"][lo:hi], ig["accel"][lo:hi]
+        lo, hi = int(np.searchsorted(t, window[0], "left")), int(np.searchsorted(t, window[1], "right"))
+        del t
         rate_hz = float(ig.attrs["sample_rate_hz"])
-        if calibration_path is not None:
+        label = f"{int(a['index'])}: {a['name']}"
+        if hi - lo < 100:
+            raise RunFileError(f"{path}: step {label} holds only {hi - lo} samples of {imu}; too few for noise analysis")
+        ref = None
+        if model is not None:
             chain, site = _chain_and_site(f)
             table = g["table"]
             ref = step_reference(chain, site, np.array(ig.attrs["mount"]), np.array(f["imus"][imu].attrs["lever_arm_m"]),
                                  table["time"][()], table["angle"][()], table["rate"][()], window)
-        label = f"{int(a['index'])}: {a['name']}"
-    data = np.hstack([gyro, accel])
-    if len(data) < 100:
-        raise RunFileError(f"{path}: step {label} holds only {len(data)} samples of {imu}; too few for noise analysis")
-    allan = overlapping_adev(data, rate_hz)
-    terms = tuple(fit_noise_terms(allan, c) for c in range(6))
-    acf = np.array([correlation_time_acf(data[:, c], rate_hz) for c in range(6)])
-    if calibration_path is not None:
-        omega, force = compensate(read_calibration(calibration_path), gyro, accel)
-        z = np.hstack([omega - ref.omega, force - ref.force])
-    else:
-        z = data - data.mean(axis=0)
-    sigma = np.array([tt.gm_sigma for tt in terms])
-    tau = np.array([tt.gm_tau for tt in terms])
-    density = np.array([tt.noise_density for tt in terms])
-    if np.any(sigma <= 0) or np.any(tau <= 0) or np.any(density <= 0):
-        bad = [CHANNELS[c] for c in range(6) if sigma[c] <= 0 or tau[c] <= 0 or density[c] <= 0]
-        raise RunFileError(f"{path}: no Gauss-Markov bias and white noise found in {', '.join(bad)} of {imu}: nothing to track")
-    kalman = track(z, rate_hz, sigma, tau, density)
-    before = np.sqrt(np.mean(z**2, axis=0))
-    after = np.sqrt(np.mean((z - kalman.estimate) ** 2, axis=0))
-    return NoiseAnalysis(imu, "", label, rate_hz, len(data) / rate_hz, allan, terms, acf, kalman, before, after)
+        allans, terms, acf, summaries, tracks, before, after = [], [], [], [], [], [], []
+        for c, name in enumerate(CHANNELS):
+            column = ig["gyro" if c < 3 else "accel"]
+            y = column[lo:hi, c % 3]
+            allans.append(overlapping_adev(y, rate_hz))
+            term = fit_noise_terms(allans[-1])
+            terms.append(term)
+            acf.append(correlation_time_acf(y, rate_hz))
+            if term.gm_sigma <= 0 or term.gm_tau <= 0 or term.noise_density <= 0:
+                raise RunFileError(f"{path}: no Gauss-Markov bias and white noise found in {name} of {imu}: nothing to track")
+            z = _measurement(ig, lo, hi, c, model, ref) if model is not None else np.subtract(y, y.mean(), out=y)
+            del y
+            result = track(z, rate_hz, term.gm_sigma, term.gm_tau, term.noise_density)
+            before.append(float(np.sqrt(np.mean(z * z))))
+            z -= result.estimate
+            after.append(float(np.sqrt(np.mean(z * z))))
+            step = max(1, int(round(rate_hz / DECIMATE_HZ)))
+            summaries.append((float(result.convergence_s[0]), float(np.sqrt(result.steady_variance[0])),
+                              result.estimate[::step].copy(), np.sqrt(result.variance[::step])))
+            if keep_tracks:
+                tracks.append(result)
+            del z, result
+    first = allans[0]
+    stack = lambda field: np.column_stack([getattr(x, field) for x in allans])  # noqa: E731
+    allan = AllanDeviation(first.taus_s, stack("adev"), stack("low"), stack("high"), stack("edf"), stack("alpha"), first.n_terms)
+    kalman = KalmanSummary(
+        np.array([s[0] for s in summaries]), np.array([s[1] for s in summaries]),
+        np.arange(len(summaries[0][2])) * step / rate_hz, np.column_stack([s[2] for s in summaries]),
+        np.column_stack([s[3] for s in summaries]),
+    )
+    return NoiseAnalysis(imu, "", label, rate_hz, (hi - lo) / rate_hz, allan, tuple(terms), np.array(acf), kalman,
+                         np.array(before), np.array(after), full_tracks=tuple(tracks))
+
+
+def _measurement(ig, lo: int, hi: int, c: int, model, ref, block: int = 1 << 20) -> np.ndarray:
+    """Channel c of (compensated outputs - reference), computed in blocks."""
+    z = np.empty(hi - lo)
+    for start in range(lo, hi, block):
+        stop = min(start + block, hi)
+        omega, force = compensate(model, ig["gyro"][start:stop], ig["accel"][start:stop])
+        z[start - lo : stop - lo] = omega[:, c] - ref.omega[c] if c < 3 else force[:, c - 3] - ref.force[c - 3]
+    return z
 
 
 def analyze_noise(path, out_dir=None, calibrations: dict[str, str] | None = None) -> list[NoiseAnalysis]:
@@ -126,12 +167,10 @@ def analyze_noise(path, out_dir=None, calibrations: dict[str, str] | None = None
         r = noise_of_imu(path, imu, (calibrations or {}).get(imu))
         doc = noise_document(r, serial, run_id)
         json_path = write_json_atomic(out_dir / serial / "noise.json", doc)
-        step = max(1, int(round(r.rate_hz / DECIMATE_HZ)))
         write_analysis(path, "noise", imu, {"noise_json": json.dumps(doc), "software_version": __version__}, {
             "taus_s": r.allan.taus_s, "adev": r.allan.adev, "adev_low": r.allan.low, "adev_high": r.allan.high,
-            "edf": r.allan.edf, "alpha": r.allan.alpha,
-            "kalman_time_s": np.arange(0, len(r.kalman.estimate), step) / r.rate_hz,
-            "kalman_estimate": r.kalman.estimate[::step], "kalman_sigma": np.sqrt(r.kalman.variance[::step]),
+            "edf": r.allan.edf, "alpha": r.allan.alpha, "kalman_time_s": r.kalman.time_s,
+            "kalman_estimate": r.kalman.estimate, "kalman_sigma": r.kalman.sigma,
         })
         results.append(NoiseAnalysis(**{**r.__dict__, "serial": serial, "path": json_path}))
     return results
@@ -150,7 +189,7 @@ def noise_document(r: NoiseAnalysis, serial: str, run_id: str) -> dict:
                 "allan_floor_over_0664_si": r.terms[c].allan_floor_over_0664,
                 "correlation_time_acf_s": None if math.isnan(r.acf_tau_s[c]) else float(r.acf_tau_s[c]),
                 "kalman_convergence_s": float(r.kalman.convergence_s[c]),
-                "kalman_steady_sigma_si": float(math.sqrt(r.kalman.steady_variance[c])),
+                "kalman_steady_sigma_si": float(r.kalman.steady_sigma[c]),
                 "residual_rms_before_si": float(r.residual_before[c]), "residual_rms_after_si": float(r.residual_after[c]),
                 "summary": field_units(name, r.terms[c]),
             }

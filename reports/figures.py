@@ -11,7 +11,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from analysis.noise_terms import TERMS, _basis  # noqa: E402
 
 _D, _G0 = math.pi / 180.0, 9.80665
 _COLORS = ("tab:red", "tab:green", "tab:blue")
@@ -97,6 +96,8 @@ def allan(tables: dict, channels: dict, triad: str) -> bytes:
 
 
 def _components(terms: dict, tau: np.ndarray):
+    from analysis.noise_terms import TERMS, _basis  # scipy.optimize comes with it: only for noise plots
+
     labels = {"quantization": "quantisation", "random_walk": "white (random walk)", "bias_instability": "flicker",
               "rate_random_walk": "rate random walk", "rate_ramp": "rate ramp", "gauss_markov": "Gauss-Markov"}
     values = {"quantization": terms["quantization"], "random_walk": terms["random_walk"],

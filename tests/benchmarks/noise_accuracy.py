@@ -61,14 +61,16 @@ def one_seed(seed: int) -> dict[str, np.ndarray]:
             "bias": truth["accel_bias"].tolist(), "matrix": truth["accel_matrix"].tolist()}, "gyroscope": {
             "bias": truth["gyro_bias"].tolist(), "matrix": truth["gyro_matrix"].tolist(),
             "g_sensitivity": truth["g_sensitivity"].tolist()}}))
-        r = noise_of_imu(outcome.path, "imu1", cal)
+        r = noise_of_imu(outcome.path, "imu1", cal, keep_tracks=True)
     bias = np.concatenate(imu.truth_bias)[np.searchsorted(t, start, "left"):np.searchsorted(t, end, "right")]
     settled = int(np.max(r.kalman.convergence_s) * r.rate_hz)
-    err = r.kalman.estimate[settled:] - bias[settled:]
+    estimate = np.column_stack([x.estimate for x in r.full_tracks])
+    variance = np.column_stack([x.variance for x in r.full_tracks])
+    err = estimate[settled:] - bias[settled:]
     return {
         "density": np.array([x.noise_density for x in r.terms]), "sigma": np.array([x.gm_sigma for x in r.terms]),
         "tau": np.array([x.gm_tau for x in r.terms]), "acf_tau": r.acf_tau_s,
-        "inside": np.mean(np.abs(err) <= 3 * np.sqrt(r.kalman.variance[settled:]), axis=0),
+        "inside": np.mean(np.abs(err) <= 3 * np.sqrt(variance[settled:]), axis=0),
         "rms": np.sqrt(np.mean(err**2, axis=0)), "convergence": r.kalman.convergence_s,
         "before": r.residual_before, "after": r.residual_after,
     }

@@ -5,7 +5,9 @@ subprocess (interpreter and CLI start-up included) on the built-in simulated
 station at 1 kHz, and prints for each: simulated run time, wall time, the
 ratio (target: calibration >= 200x real time), and for the 2 h static
 procedure the wall time (target: under 60 s) and the child's peak memory
-against the size of what it recorded (target: bounded, far below the data).
+against the size of what it recorded (target: below it: neither the
+recording nor the noise analysis that follows holds the record whole).
+Both procedures end with their analyses, as `bench run` does them.
 
     python tests/benchmarks/sim_speed.py
 """
@@ -57,8 +59,8 @@ def main() -> int:
             if max_wall and wall > max_wall:
                 print(f"  FAIL: {procedure} took {wall:.1f} s, target under {max_wall:.0f} s")
                 ok = False
-            if procedure == "static.yaml" and rss > size / 2:
-                print(f"  FAIL: peak memory {rss / 2**20:.0f} MiB is not bounded well below the {size / 2**20:.0f} MiB recorded")
+            if procedure == "static.yaml" and rss > size:
+                print(f"  FAIL: peak memory {rss / 2**20:.0f} MiB is not below the {size / 2**20:.0f} MiB recorded")
                 ok = False
             path.unlink()
     print("all targets met" if ok else "targets missed")
