@@ -217,14 +217,15 @@ def cmd_report(args) -> int:
     return _report(Path(args.run), _load_limits(args.limits), args.operator)
 
 
-def _calibrate_run(path, out_dir, full_g: bool) -> int:
+def _calibrate_run(path, out_dir, full_g: bool, header: bool = False) -> int:
     from bench.analyze import analyze_run
 
-    return _report_calibrations(path, lambda: analyze_run(path, out_dir, full_g=full_g))
+    return _report_calibrations(path, lambda: analyze_run(path, out_dir, full_g=full_g), header)
 
 
-def _report_calibrations(path, analyse) -> int:
+def _report_calibrations(path, analyse, header: bool = False) -> int:
     from analysis.deterministic import NotEnoughData
+    from reports.calibration_file import c_header
     from reports.calibration_summary import format_summary
 
     try:
@@ -234,6 +235,10 @@ def _report_calibrations(path, analyse) -> int:
         return EXIT_ABORTED
     for r in results:
         print(format_summary(f"calibration of {r.imu} (DUT {r.serial}) -> {r.path}", r.calibration, r.residuals))
+        if header:
+            target = r.path.with_name("calibration.h")
+            target.write_text(c_header(json.loads(r.path.read_text())))
+            print(f"  C header -> {target}")
     return EXIT_OK
 
 
@@ -246,8 +251,9 @@ def cmd_analyze(args) -> int:
             print(text, file=sys.stderr if text.startswith("warning") else sys.stdout)
 
         return _report_calibrations(path, lambda: [analyze_recording(
-            path, args.out, latitude_deg=args.latitude, height_m=args.height, full_g=args.full_g, dut=args.dut, report=report)])
-    return _calibrate_run(path, args.out, args.full_g)
+            path, args.out, latitude_deg=args.latitude, height_m=args.height, full_g=args.full_g, dut=args.dut, report=report)],
+            args.format == "c-header")
+    return _calibrate_run(path, args.out, args.full_g, args.format == "c-header")
 
 
 def cmd_export(args) -> int:
@@ -341,6 +347,8 @@ def build_parser() -> argparse.ArgumentParser:
     analyze.add_argument("input", help="RUN.h5, or RECORDING.csv (see docs/csv-import.md)")
     analyze.add_argument("--out", help="folder for SERIAL/calibration.json (default: beside the input, named after it)")
     analyze.add_argument("--full-g", action="store_true", help="fit the full 3x3 gyro g-sensitivity instead of its diagonal")
+    analyze.add_argument("--format", choices=("json", "c-header"), default="json",
+                         help="c-header: also write SERIAL/calibration.h for firmware")
     analyze.add_argument("--latitude", type=float, help="CSV only: site latitude, deg (checks the reference's gravity)")
     analyze.add_argument("--height", type=float, default=0.0, help="CSV only: site height, m")
     analyze.add_argument("--dut", default="recording", help="CSV only: the DUT serial (default: 'recording')")

@@ -192,6 +192,8 @@ def test_c_header_compiles_and_holds_the_calibration(calibrated_run, tmp_path):
     out = subprocess.run([str(tmp_path / "t")], capture_output=True, text=True, check=True).stdout.split()
     assert float(out[0]) == doc["gyroscope"]["matrix"][0][1] and float(out[1]) == doc["accelerometer"]["bias"][2]
     assert float(out[2]) == pytest.approx(1.0, abs=1e-12)
+    r = bench("analyze", str(path), "--format", "c-header", "--out", str(tmp_path / "a"))
+    assert r.returncode == 0 and (tmp_path / "a" / "SIM-0001" / "calibration.h").read_text().startswith("/* IMU calibration")
 
 
 def test_report_renders_in_a_headless_browser(write, tmp_path):
