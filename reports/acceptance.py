@@ -146,13 +146,9 @@ def evaluate(path, limits: Limits, operator: str | None = None) -> AcceptanceRec
         for limit in limits.limits:
             value, sigma = values.get(limit.name, (None, None))
             outcome, margin = limit.evaluate(value)
-            f = limit.unit_factor
-
-            def show(x):
-                return None if x is None else x / f
-
-            rows.append(Measurement(limit.name, show(value), show(sigma), limit.unit, limit.compare, show(limit.low),
-                                    show(limit.high), show(limit.nominal), show(limit.tolerance), outcome, show(margin),
+            shown = [None if x is None else x / limit.unit_factor
+                     for x in (value, sigma, limit.low, limit.high, limit.nominal, limit.tolerance, margin)]
+            rows.append(Measurement(limit.name, *shown[:2], limit.unit, limit.compare, *shown[2:6], outcome, shown[6],
                                     limit.where))
         if info.status != "complete":
             outcome = "aborted"

@@ -51,8 +51,7 @@ def _calibration_section(path, imu: str, out_dir: Path, serial: str) -> dict:
     model = ImuErrorModel(accel_matrix=a["matrix"], accel_bias=a["bias"], gyro_matrix=g["matrix"], gyro_bias=g["bias"],
                           g_sensitivity=g["g_sensitivity"] if g["g_sensitivity"] is not None else np.zeros((3, 3)))
     omega, force = compensate(model, tables["gyro"], tables["accel"])
-    steps = {k: (v.astype(str) if k in ("kind", "label") else v) for k, v in tables.items()}
-    steps["kind"] = [k.decode() if isinstance(k, bytes) else str(k) for k in tables["kind"]]
+    steps = {**tables, "kind": [k.decode() if isinstance(k, bytes) else str(k) for k in tables["kind"]]}
     blocks = [
         {"title": "Accelerometer", "text": _matrix_text("K_a", a["matrix"]) + "\n" + f"b_a = {np.round(np.asarray(a['bias']), 9).tolist()} m/s^2"},
         {"title": "Gyroscope", "text": _matrix_text("K_g", g["matrix"]) + "\n" + f"b_g = {np.round(np.asarray(g['bias']), 12).tolist()} rad/s\n"
