@@ -9,9 +9,8 @@ import pytest
 
 from analysis.allan import averaging_factors, overlapping_adev
 
+# shared/ lies beside the checkout (the project's brief; CI lays a copy there too)
 REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "stable32-ocxo"
-if not REFERENCE.exists():  # CI lays shared/ beside the clone
-    REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "reference" / "stable32-ocxo"
 
 
 def test_agrees_with_allantools_on_several_channels():
@@ -38,7 +37,7 @@ def test_default_taus_are_log_spaced_and_valid():
         averaging_factors(1000, 10.0, [100.0])
 
 
-@pytest.mark.skipif(not REFERENCE.exists(), reason="shared/reference not laid beside the checkout")
+@pytest.mark.skipif(not REFERENCE.exists(), reason=f"the Stable32 reference data is not at {REFERENCE}")
 def test_agrees_with_stable32_on_real_ocxo_data():
     f = np.loadtxt(REFERENCE / "ocxo_frequency.txt", comments="#")
     y = f / 1e7 - 1
@@ -69,7 +68,7 @@ def test_large_bias_float32_input_matches_a_long_double_reference():
     assert naive > 10 * ours[-1]
 
 
-@pytest.mark.skipif(not REFERENCE.exists(), reason="shared/reference not laid beside the checkout")
+@pytest.mark.skipif(not REFERENCE.exists(), reason=f"the Stable32 reference data is not at {REFERENCE}")
 def test_confidence_intervals_match_stable32_with_its_noise_types():
     f = np.loadtxt(REFERENCE / "ocxo_frequency.txt", comments="#")
     ref = np.loadtxt(REFERENCE / "oadev_octave.txt", comments="#")
