@@ -190,7 +190,8 @@ def _report(path, limits, operator) -> int:
                 margin = "-" if m.margin is None else f"{m.margin:.4g}"
                 value = "not measured" if m.value is None else f"{m.value:.5g}"
                 print(f"  {m.outcome:<9} {m.name:<28} {value:>12} {m.unit:<16} margin {margin}")
-    print(f"batch {record.outcome.upper()}: record {stored}, report {html}")
+    hint = " (no limits given: use --limits reports/limits/NAME.yaml)" if not limits.limits else ""
+    print(f"batch {record.outcome.upper()}{hint}: record {stored}, report {html}")
     return EXIT_OK if record.outcome in ("pass", "marginal", "not evaluated") else EXIT_ABORTED
 
 
@@ -309,6 +310,10 @@ def cmd_show(args) -> int:
         kinds[s.kind] = kinds.get(s.kind, 0) + 1
     print(f"steps      {len(info.steps)} stored of {a['steps_planned']} planned ("
           + ", ".join(f"{n} {k}" for k, n in kinds.items()) + ")")
+    from bench.runstore import read_analysis
+
+    done = [f"{name} ({', '.join(read_analysis(args.run, name))})" for name in ("calibration", "noise") if read_analysis(args.run, name)]
+    print(f"analyses   {', '.join(done) if done else '-'}")
     ends = [s.t_end for s in info.steps if not math.isnan(s.t_end)]
     if ends:
         print(f"duration   {_duration(max(ends))} of run time")

@@ -33,6 +33,7 @@ def test_run_multiposition_on_the_builtin_bench(tmp_path):
     assert info.attrs["run_id"] in listing.stdout and "complete" in listing.stdout
     shown = bench("show", str(path), "--steps")
     assert shown.returncode == 0 and "27 stored of 27 planned" in shown.stdout and "x sweep 22.5 deg" in shown.stdout
+    assert "analyses   calibration (imu1)" in shown.stdout
 
 
 def test_plan_prints_steps_and_duration_and_moves_nothing(tmp_path):
