@@ -29,7 +29,7 @@ from reports.calibration_file import calibration_document, write_json_atomic
 STATIC_RATE = math.radians(1e-3)  # rad/s: a step whose table turns slower than this is static
 
 
-def _chain_and_site(f: h5py.File) -> tuple[AxisChain, Site]:
+def chain_and_site(f: h5py.File) -> tuple[AxisChain, Site]:
     t, s = f["table"].attrs, f["site"].attrs
     chain = AxisChain(tuple(str(n) for n in t["axis_names"]), np.array(t["axis_vectors"], dtype=float), float(s["heading_rad"]))
     return chain, Site(float(s["latitude_rad"]), float(s["height_m"]), float(s["heading_rad"]))
@@ -39,7 +39,7 @@ def run_step_means(path) -> dict[str, list[StepMeans]]:
     """{imu name: [StepMeans ...]} for every usable step of the run at ``path``."""
     out: dict[str, list[StepMeans]] = {}
     with open_run(path) as f:
-        chain, site = _chain_and_site(f)
+        chain, site = chain_and_site(f)
         lever = {name: np.array(g.attrs["lever_arm_m"], dtype=float) for name, g in f["imus"].items()}
         out = {name: [] for name in f["imus"]}
         for key in sorted(f["steps"]):
@@ -133,7 +133,7 @@ def run_recording(path, imu: str | None = None) -> tuple[str, tuple[np.ndarray, 
     ref_force))``, SI, body frame — what a recording CSV holds."""
     columns: list[list[np.ndarray]] = [[], [], [], [], []]
     with open_run(path) as f:
-        chain, site = _chain_and_site(f)
+        chain, site = chain_and_site(f)
         names = list(f["imus"])
         imu = imu or names[0]
         if imu not in names:

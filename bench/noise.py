@@ -30,7 +30,7 @@ from analysis.gauss_markov import TrackResult, track
 from analysis.noise_terms import NoiseTerms, correlation_time_acf, fit_noise_terms
 from analysis.reference import step_reference
 from bench import __version__
-from bench.analyze import _chain_and_site, dut_serials
+from bench.analyze import chain_and_site, dut_serials
 from bench.errors import RunFileError
 from bench.runstore import open_run, write_analysis
 from reports.calibration_file import read_calibration, write_json_atomic
@@ -106,7 +106,7 @@ def noise_of_imu(path, imu: str, calibration_path=None, keep_tracks: bool = Fals
             raise RunFileError(f"{path}: step {label} holds only {hi - lo} samples of {imu}; too few for noise analysis")
         ref = None
         if model is not None:
-            chain, site = _chain_and_site(f)
+            chain, site = chain_and_site(f)
             table = g["table"]
             ref = step_reference(chain, site, np.array(ig.attrs["mount"]), np.array(f["imus"][imu].attrs["lever_arm_m"]),
                                  table["time"][()], table["angle"][()], table["rate"][()], window)
