@@ -14,7 +14,6 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from analysis.deterministic import DYNAMIC, STATIC, Calibration, Residuals, StepMeans, calibrate, residuals
@@ -23,60 +22,60 @@ from analysis.kinematics import AxisChain
 from analysis.reference import body_inputs, step_reference
 from bench import __version__
 from bench.errors import RunFileError
-from bench.runstore import open_run, write_analysis
+from bench.runstore import RunReader, write_analysis
 from reports.calibration_file import calibration_document, write_json_atomic
 
 STATIC_RATE = math.radians(1e-3)  # rad/s: a step whose table turns slower than this is static
 
 
-def chain_and_site(f: h5py.File) -> tuple[AxisChain, Site]:
-    t, s = f["table"].attrs, f["site"].attrs
+def chain_and_site(run: RunReader) -> tuple[AxisChain, Site]:
+    t, s = run.group_attrs("table"), run.group_attrs("site")
     chain = AxisChain(tuple(str(n) for n in t["axis_names"]), np.array(t["axis_vectors"], dtype=float), float(s["heading_rad"]))
     return chain, Site(float(s["latitude_rad"]), float(s["height_m"]), float(s["heading_rad"]))
 
 
 def run_step_means(path) -> dict[str, list[StepMeans]]:
     """{imu name: [StepMeans ...]} for every usable step of the run at ``path``."""
-    out: dict[str, list[StepMeans]] = {}
-    with open_run(path) as f:
-        chain, site = chain_and_site(f)
-        lever = {name: np.array(g.attrs["lever_arm_m"], dtype=float) for name, g in f["imus"].items()}
-        out = {name: [] for name in f["imus"]}
-        for key in sorted(f["steps"]):
-            g = f["steps"][key]
-            a = g.attrs
+    with RunReader(path) as run:
+        chain, site = chain_and_site(run)
+        lever = {name: np.array(run.group_attrs(f"imus/{name}")["lever_arm_m"], dtype=float) for name in run.imu_names}
+        out: dict[str, list[StepMeans]] = {name: [] for name in run.imu_names}
+        for step in run.steps():
+            a = step.attrs
             if a["status"] != "complete" or a["kind"] not in ("position", "wait", "rate"):
                 continue
             window = (float(a["record_start"]), float(a["record_end"]))
             if not (window[1] > window[0]):
                 continue
-            table = g["table"]
-            tt, angle, rate = table["time"][()], table["angle"][()], table["rate"][()]
+            table = step.table()
+            tt, angle, rate = table["time"], table["angle"], table["rate"]
             inside = (tt >= window[0]) & (tt <= window[1])
             kind = DYNAMIC if a["kind"] == "rate" else STATIC
             if kind == STATIC and inside.any() and np.abs(rate[inside]).max() > STATIC_RATE:
                 continue  # not at rest: a wait while something still turns
             label = f"{int(a['index'])}: {a['name']}"
-            for name, ig in g["imu"].items():
-                t = ig["time"][()]
-                lo, hi = np.searchsorted(t, window[0], "left"), np.searchsorted(t, window[1], "right")
+            for name in step.imus:
+                t = step.imu_column(name, "time")
+                lo, hi = int(np.searchsorted(t, window[0], "left")), int(np.searchsorted(t, window[1], "right"))
                 if hi <= lo:
                     raise RunFileError(f"{path}: step {label} has no {name} sample in its record window")
-                ref = step_reference(chain, site, np.array(ig.attrs["mount"]), lever[name], tt, angle, rate, window)
-                out[name].append(StepMeans(kind, ig["gyro"][lo:hi].mean(axis=0), ig["accel"][lo:hi].mean(axis=0), ref.omega,
-                                           ref.force, ref.time, label))
+                mount = np.array(step.imu_attrs(name)["mount"])
+                ref = step_reference(chain, site, mount, lever[name], tt, angle, rate, window)
+                out[name].append(StepMeans(kind, step.imu_column(name, "gyro", lo, hi).mean(axis=0),
+                                           step.imu_column(name, "accel", lo, hi).mean(axis=0), ref.omega, ref.force,
+                                           ref.time, label))
     return out
 
 
 def run_truth(path) -> dict[str, dict[str, np.ndarray]]:
     """The true error parameters stored by a simulated run, {imu: {name: array}}."""
-    with open_run(path) as f:
-        return {name: {k: np.array(v) for k, v in g["truth"].attrs.items()} for name, g in f["imus"].items() if "truth" in g}
+    with RunReader(path) as run:
+        return {name: t for name in run.imu_names if (t := run.truth(name)) is not None}
 
 
 def dut_serials(path) -> dict[str, str]:
-    with open_run(path) as f:
-        return json.loads(f.attrs["dut_serials"])
+    with RunReader(path) as run:
+        return json.loads(run.attrs["dut_serials"])
 
 
 @dataclass(frozen=True)
@@ -93,8 +92,8 @@ def analyze_run(path, out_dir=None, full_g: bool = False) -> list[DutCalibration
     (OUT defaults to the run file's name without ``.h5``) and store the result
     under ``/analysis/calibration/IMU`` in the run file."""
     path = Path(path)
-    with open_run(path) as f:
-        run_id = str(f.attrs["run_id"])
+    with RunReader(path) as run:
+        run_id = str(run.attrs["run_id"])
     out_dir = Path(out_dir) if out_dir is not None else path.with_suffix("")
     serials = dut_serials(path)
     results = []
@@ -120,8 +119,8 @@ def _analysis_attrs(cal: Calibration, res: Residuals, doc: dict) -> dict:
 
 def _step_table(steps: list[StepMeans]) -> dict[str, np.ndarray]:
     return {
-        "kind": np.array([s.kind for s in steps], dtype=h5py.string_dtype()),
-        "label": np.array([s.label for s in steps], dtype=h5py.string_dtype()),
+        "kind": np.array([s.kind for s in steps]),
+        "label": np.array([s.label for s in steps]),
         "time": np.array([s.time for s in steps]),
         **{f: np.array([getattr(s, f) for s in steps]) for f in ("gyro", "accel", "omega_ref", "force_ref")},
     }
@@ -132,25 +131,22 @@ def run_recording(path, imu: str | None = None) -> tuple[str, tuple[np.ndarray, 
     times (table state interpolated): ``(imu, (time, gyro, accel, ref_rate,
     ref_force))``, SI, body frame — what a recording CSV holds."""
     columns: list[list[np.ndarray]] = [[], [], [], [], []]
-    with open_run(path) as f:
-        chain, site = chain_and_site(f)
-        names = list(f["imus"])
+    with RunReader(path) as run:
+        chain, site = chain_and_site(run)
+        names = run.imu_names
         imu = imu or names[0]
         if imu not in names:
             raise RunFileError(f"{path}: no IMU named {imu!r} (IMUs: {', '.join(names)})")
-        lever = np.array(f["imus"][imu].attrs["lever_arm_m"], dtype=float)
-        for key in sorted(f["steps"]):
-            g = f["steps"][key]
-            if "imu" not in g or imu not in g["imu"] or g["table/time"].shape[0] == 0:
+        lever = np.array(run.group_attrs(f"imus/{imu}")["lever_arm_m"], dtype=float)
+        for step in run.steps():
+            if imu not in step.imus or step.table_length() == 0:
                 continue
-            ig, table = g["imu"][imu], g["table"]
-            t = ig["time"][()]
-            tt = table["time"][()]
-            angle = np.unwrap(table["angle"][()], axis=0)
-            rate = table["rate"][()]
-            at = np.column_stack([np.interp(t, tt, angle[:, k]) for k in range(angle.shape[1])])
-            rt = np.column_stack([np.interp(t, tt, rate[:, k]) for k in range(rate.shape[1])])
-            ref_rate, ref_force = body_inputs(chain, site, np.array(ig.attrs["mount"]), lever, at, rt)
-            for store, value in zip(columns, (t, ig["gyro"][()], ig["accel"][()], ref_rate, ref_force)):
+            table = step.table()
+            t = step.imu_column(imu, "time")
+            angle = np.unwrap(table["angle"], axis=0)
+            at = np.column_stack([np.interp(t, table["time"], angle[:, k]) for k in range(angle.shape[1])])
+            rt = np.column_stack([np.interp(t, table["time"], table["rate"][:, k]) for k in range(angle.shape[1])])
+            ref_rate, ref_force = body_inputs(chain, site, np.array(step.imu_attrs(imu)["mount"]), lever, at, rt)
+            for store, value in zip(columns, (t, step.imu_column(imu, "gyro"), step.imu_column(imu, "accel"), ref_rate, ref_force)):
                 store.append(value)
     return imu, tuple(np.concatenate(c) for c in columns)

@@ -32,7 +32,7 @@ from analysis.reference import step_reference
 from bench import __version__
 from bench.analyze import chain_and_site, dut_serials
 from bench.errors import RunFileError
-from bench.runstore import open_run, write_analysis
+from bench.runstore import RunReader, write_analysis
 from reports.calibration_file import read_calibration, write_json_atomic
 
 CHANNELS = ("gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z")
@@ -69,19 +69,18 @@ class NoiseAnalysis:
     full_tracks: tuple[TrackResult, ...] = ()  # every sample's estimate, only when asked for
 
 
-def _static_window(f, imu: str):
+def _static_step(run: RunReader, imu: str):
     best = None
-    for key in sorted(f["steps"]):
-        g = f["steps"][key]
-        a = g.attrs
-        if a["status"] != "complete" or a["kind"] not in ("position", "wait"):
+    for step in run.steps():
+        a = step.attrs
+        if a["status"] != "complete" or a["kind"] not in ("position", "wait") or imu not in step.imus:
             continue
         length = float(a["record_end"]) - float(a["record_start"])
-        if not length > 0 or "imu" not in g or imu not in g["imu"]:
+        if not length > 0:
             continue
         score = ("noise" in json.loads(a["tags"]), length)
         if best is None or score > best[0]:
-            best = (score, key)
+            best = (score, step)
     if best is None:
         raise RunFileError(f"the run has no completed static step with a record window for {imu}")
     return best[1]
@@ -91,44 +90,42 @@ def noise_of_imu(path, imu: str, calibration_path=None, keep_tracks: bool = Fals
     """Noise analysis of one IMU, one channel at a time, so that a long record
     is never held in memory whole (a few copies of one channel at most)."""
     model = read_calibration(calibration_path) if calibration_path is not None else None
-    with open_run(path) as f:
-        key = _static_window(f, imu)
-        g = f["steps"][key]
-        a = g.attrs
+    with RunReader(path) as run:
+        step = _static_step(run, imu)
+        a = step.attrs
         window = (float(a["record_start"]), float(a["record_end"]))
-        ig = g["imu"][imu]
-        t = ig["time"][()]
+        t = step.imu_column(imu, "time")
         lo, hi = int(np.searchsorted(t, window[0], "left")), int(np.searchsorted(t, window[1], "right"))
         del t
-        rate_hz = float(ig.attrs["sample_rate_hz"])
+        imu_attrs = step.imu_attrs(imu)
+        rate_hz = float(imu_attrs["sample_rate_hz"])
         label = f"{int(a['index'])}: {a['name']}"
         if hi - lo < 100:
             raise RunFileError(f"{path}: step {label} holds only {hi - lo} samples of {imu}; too few for noise analysis")
         ref = None
         if model is not None:
-            chain, site = chain_and_site(f)
-            table = g["table"]
-            ref = step_reference(chain, site, np.array(ig.attrs["mount"]), np.array(f["imus"][imu].attrs["lever_arm_m"]),
-                                 table["time"][()], table["angle"][()], table["rate"][()], window)
+            chain, site = chain_and_site(run)
+            table = step.table()
+            ref = step_reference(chain, site, np.array(imu_attrs["mount"]), np.array(run.group_attrs(f"imus/{imu}")["lever_arm_m"]),
+                                 table["time"], table["angle"], table["rate"], window)
         allans, terms, acf, summaries, tracks, before, after = [], [], [], [], [], [], []
         for c, name in enumerate(CHANNELS):
-            column = ig["gyro" if c < 3 else "accel"]
-            y = column[lo:hi, c % 3]
+            y = step.imu_column(imu, "gyro" if c < 3 else "accel", lo, hi, c % 3)
             allans.append(overlapping_adev(y, rate_hz))
             term = fit_noise_terms(allans[-1])
             terms.append(term)
             acf.append(correlation_time_acf(y, rate_hz))
             if term.gm_sigma <= 0 or term.gm_tau <= 0 or term.noise_density <= 0:
                 raise RunFileError(f"{path}: no Gauss-Markov bias and white noise found in {name} of {imu}: nothing to track")
-            z = _measurement(ig, lo, hi, c, model, ref) if model is not None else np.subtract(y, y.mean(), out=y)
+            z = _measurement(step, imu, lo, hi, c, model, ref) if model is not None else np.subtract(y, y.mean(), out=y)
             del y
             result = track(z, rate_hz, term.gm_sigma, term.gm_tau, term.noise_density)
             before.append(float(np.sqrt(np.mean(z * z))))
             z -= result.estimate
             after.append(float(np.sqrt(np.mean(z * z))))
-            step = max(1, int(round(rate_hz / DECIMATE_HZ)))
+            decimate = max(1, int(round(rate_hz / DECIMATE_HZ)))
             summaries.append((float(result.convergence_s[0]), float(np.sqrt(result.steady_variance[0])),
-                              result.estimate[::step].copy(), np.sqrt(result.variance[::step])))
+                              result.estimate[::decimate].copy(), np.sqrt(result.variance[::decimate])))
             if keep_tracks:
                 tracks.append(result)
             del z, result
@@ -137,19 +134,19 @@ def noise_of_imu(path, imu: str, calibration_path=None, keep_tracks: bool = Fals
     allan = AllanDeviation(first.taus_s, stack("adev"), stack("low"), stack("high"), stack("edf"), stack("alpha"), first.n_terms)
     kalman = KalmanSummary(
         np.array([s[0] for s in summaries]), np.array([s[1] for s in summaries]),
-        np.arange(len(summaries[0][2])) * step / rate_hz, np.column_stack([s[2] for s in summaries]),
+        np.arange(len(summaries[0][2])) * decimate / rate_hz, np.column_stack([s[2] for s in summaries]),
         np.column_stack([s[3] for s in summaries]),
     )
     return NoiseAnalysis(imu, "", label, rate_hz, (hi - lo) / rate_hz, allan, tuple(terms), np.array(acf), kalman,
                          np.array(before), np.array(after), full_tracks=tuple(tracks))
 
 
-def _measurement(ig, lo: int, hi: int, c: int, model, ref, block: int = 1 << 20) -> np.ndarray:
+def _measurement(step, imu: str, lo: int, hi: int, c: int, model, ref, block: int = 1 << 20) -> np.ndarray:
     """Channel c of (compensated outputs - reference), computed in blocks."""
     z = np.empty(hi - lo)
     for start in range(lo, hi, block):
         stop = min(start + block, hi)
-        omega, force = compensate(model, ig["gyro"][start:stop], ig["accel"][start:stop])
+        omega, force = compensate(model, step.imu_column(imu, "gyro", start, stop), step.imu_column(imu, "accel", start, stop))
         z[start - lo : stop - lo] = omega[:, c] - ref.omega[c] if c < 3 else force[:, c - 3] - ref.force[c - 3]
     return z
 
@@ -160,8 +157,8 @@ def analyze_noise(path, out_dir=None, calibrations: dict[str, str] | None = None
     path = Path(path)
     out_dir = Path(out_dir) if out_dir is not None else path.with_suffix("")
     serials = dut_serials(path)
-    with open_run(path) as f:
-        run_id = str(f.attrs["run_id"])
+    with RunReader(path) as run:
+        run_id = str(run.attrs["run_id"])
     results = []
     for imu, serial in serials.items():
         r = noise_of_imu(path, imu, (calibrations or {}).get(imu))

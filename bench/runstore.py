@@ -337,7 +337,8 @@ def write_analysis(path: str | Path, name: str, imu: str, attrs: dict, tables: d
         g = group.create_group(imu)
         g.attrs.update({"analysed_utc": utc_now(), **attrs})
         for key, value in tables.items():
-            g.create_dataset(key, data=value)
+            value = np.asarray(value)
+            g.create_dataset(key, data=value.astype(_STR) if value.dtype.kind == "U" else value)
 
 
 def read_analysis(path: str | Path, name: str) -> dict[str, dict]:
@@ -368,3 +369,61 @@ def file_sha256(path: str | Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+class StepView:
+    """One stored step, read on demand: attributes, table state, IMU samples."""
+
+    def __init__(self, group: h5py.Group):
+        self._g = group
+        self.key = group.name.rsplit("/", 1)[-1]
+        self.attrs = {k: _plain(v) for k, v in group.attrs.items()}
+        self.imus = list(group["imu"]) if "imu" in group else []
+
+    def table(self) -> dict[str, np.ndarray]:
+        return {name: ds[()] for name, ds in self._g["table"].items()}
+
+    def table_length(self) -> int:
+        return int(self._g["table/time"].shape[0])
+
+    def imu_attrs(self, imu: str) -> dict:
+        return {k: _plain(v) for k, v in self._g["imu"][imu].attrs.items()}
+
+    def imu_column(self, imu: str, column: str, lo: int | None = None, hi: int | None = None, component: int | None = None):
+        """``column`` (time, gyro, accel, ...) of an IMU, rows lo:hi, one component if given."""
+        ds = self._g["imu"][imu][column]
+        rows = slice(lo, hi)
+        return ds[rows] if component is None else ds[rows, component]
+
+
+class RunReader:
+    """Read access to a run file for the analyses: they see dicts and arrays, never HDF5."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self._f = open_run(path)
+        self.attrs = {k: _plain(v) for k, v in self._f.attrs.items()}
+
+    def __enter__(self) -> "RunReader":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._f.close()
+
+    def group_attrs(self, name: str) -> dict:
+        """Attributes of ``/table``, ``/site`` or ``/imus/NAME``."""
+        return {k: _plain(v) for k, v in self._f[name].attrs.items()}
+
+    @property
+    def imu_names(self) -> list[str]:
+        return list(self._f["imus"])
+
+    def truth(self, imu: str) -> dict[str, np.ndarray] | None:
+        g = self._f["imus"][imu]
+        return {k: np.array(v) for k, v in g["truth"].attrs.items()} if "truth" in g else None
+
+    def steps(self) -> list[StepView]:
+        return [StepView(self._f["steps"][key]) for key in sorted(self._f["steps"])]
