@@ -12,7 +12,10 @@ t_k| / tau)`` (a first-order Gauss-Markov process sampled at the steps'
 mid-times, ``tau`` shared by the triad's three rows, ``sigma_i`` per row),
 picks ``tau`` by restricted maximum likelihood on a grid that includes
 ``tau = 0`` (independent errors, i.e. the paper's OLS), and returns the
-generalised least-squares estimate with its covariance. Pure numpy/scipy.
+generalised least-squares estimate with its covariance, widened by
+``(n - p) / (n - p - 2)`` because the error level is estimated from the same
+residuals (so that 1 sigma is the standard deviation of the Student-t
+standardised error, not of a Gaussian one). Pure numpy/scipy.
 """
 
 from __future__ import annotations
@@ -85,8 +88,12 @@ def fit_ar1(designs: list[np.ndarray], targets: list[np.ndarray], t: np.ndarray,
         if best is None or total > best[0]:
             best = (total, tau, rows)
     _, tau, rows = best
+    # sigma^2 is itself estimated from n - p residuals: the standardised error is then
+    # Student-t, of variance (n - p) / (n - p - 2); widen so that 1 sigma is its standard deviation
+    dof = n - p
+    widen = dof / (dof - 2) if dof > 2 else 1.0
     fits = []
     for (beta, sigma2, factor), x, y in zip(rows, designs, targets):
-        cov = sigma2 * cho_solve(factor, np.eye(p))
+        cov = widen * sigma2 * cho_solve(factor, np.eye(p))
         fits.append(RowFit(beta, cov, float(np.sqrt(sigma2)), y - x @ beta))
     return Ar1Fit(tuple(fits), float(tau), n, p)

@@ -37,8 +37,9 @@ def test_accelerometer_fit_recovers_k_and_b_with_calibrated_sigmas():
         fit = fit_accelerometer(f, a, t)
         z.append(np.concatenate([((fit.matrix - k) / fit.matrix_sigma).ravel(), (fit.bias - b) / fit.bias_sigma]))
     z = np.array(z)
-    assert np.mean(np.abs(z) > 2) == pytest.approx(0.046 + 0.01, abs=0.015)  # t with 23 dof: 5.7 %
-    assert np.std(z) == pytest.approx(1.0, abs=0.08)
+    # sigma widened for the 23 degrees of freedom: unit variance, about Gaussian tails
+    assert np.mean(np.abs(z) > 2) == pytest.approx(0.046, abs=0.015)
+    assert np.std(z) == pytest.approx(1.0, abs=0.05)
 
 
 def test_ar1_errors_get_wider_sigmas_than_ols_and_they_are_honest():
