@@ -55,8 +55,7 @@ def run_step_means(path) -> dict[str, list[StepMeans]]:
                 continue  # not at rest: a wait while something still turns
             label = f"{int(a['index'])}: {a['name']}"
             for name in step.imus:
-                t = step.imu_column(name, "time")
-                lo, hi = int(np.searchsorted(t, window[0], "left")), int(np.searchsorted(t, window[1], "right"))
+                lo, hi = step.record_rows(name)
                 if hi <= lo:
                     raise RunFileError(f"{path}: step {label} has no {name} sample in its record window")
                 mount = np.array(step.imu_attrs(name)["mount"])
@@ -73,9 +72,10 @@ def run_truth(path) -> dict[str, dict[str, np.ndarray]]:
         return {name: t for name in run.imu_names if (t := run.truth(name)) is not None}
 
 
-def dut_serials(path) -> dict[str, str]:
+def run_identity(path) -> tuple[str, dict[str, str]]:
+    """The run's id and its {imu: DUT serial}."""
     with RunReader(path) as run:
-        return json.loads(run.attrs["dut_serials"])
+        return str(run.attrs["run_id"]), json.loads(run.attrs["dut_serials"])
 
 
 @dataclass(frozen=True)
@@ -92,10 +92,8 @@ def analyze_run(path, out_dir=None, full_g: bool = False) -> list[DutCalibration
     (OUT defaults to the run file's name without ``.h5``) and store the result
     under ``/analysis/calibration/IMU`` in the run file."""
     path = Path(path)
-    with RunReader(path) as run:
-        run_id = str(run.attrs["run_id"])
+    run_id, serials = run_identity(path)
     out_dir = Path(out_dir) if out_dir is not None else path.with_suffix("")
-    serials = dut_serials(path)
     results = []
     for imu, steps in run_step_means(path).items():
         cal = calibrate(steps, full_g=full_g)

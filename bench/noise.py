@@ -30,7 +30,7 @@ from analysis.gauss_markov import TrackResult, track
 from analysis.noise_terms import NoiseTerms, correlation_time_acf, fit_noise_terms
 from analysis.reference import step_reference
 from bench import __version__
-from bench.analyze import chain_and_site, dut_serials
+from bench.analyze import chain_and_site, run_identity
 from bench.errors import RunFileError
 from bench.runstore import RunReader, write_analysis
 from reports.calibration_file import read_calibration, write_json_atomic
@@ -94,9 +94,7 @@ def noise_of_imu(path, imu: str, calibration_path=None, keep_tracks: bool = Fals
         step = _static_step(run, imu)
         a = step.attrs
         window = (float(a["record_start"]), float(a["record_end"]))
-        t = step.imu_column(imu, "time")
-        lo, hi = int(np.searchsorted(t, window[0], "left")), int(np.searchsorted(t, window[1], "right"))
-        del t
+        lo, hi = step.record_rows(imu)
         imu_attrs = step.imu_attrs(imu)
         rate_hz = float(imu_attrs["sample_rate_hz"])
         label = f"{int(a['index'])}: {a['name']}"
@@ -156,9 +154,7 @@ def analyze_noise(path, out_dir=None, calibrations: dict[str, str] | None = None
     and ``/analysis/noise/IMU``."""
     path = Path(path)
     out_dir = Path(out_dir) if out_dir is not None else path.with_suffix("")
-    serials = dut_serials(path)
-    with RunReader(path) as run:
-        run_id = str(run.attrs["run_id"])
+    run_id, serials = run_identity(path)
     results = []
     for imu, serial in serials.items():
         r = noise_of_imu(path, imu, (calibrations or {}).get(imu))

@@ -389,6 +389,12 @@ class StepView:
     def imu_attrs(self, imu: str) -> dict:
         return {k: _plain(v) for k, v in self._g["imu"][imu].attrs.items()}
 
+    def record_rows(self, imu: str) -> tuple[int, int]:
+        """Row range [lo, hi) of an IMU's samples inside the step's record window."""
+        t = self._g["imu"][imu]["time"][()]
+        start, end = float(self.attrs["record_start"]), float(self.attrs["record_end"])
+        return int(np.searchsorted(t, start, "left")), int(np.searchsorted(t, end, "right"))
+
     def imu_column(self, imu: str, column: str, lo: int | None = None, hi: int | None = None, component: int | None = None):
         """``column`` (time, gyro, accel, ...) of an IMU, rows lo:hi, one component if given."""
         ds = self._g["imu"][imu][column]

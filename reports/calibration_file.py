@@ -67,6 +67,11 @@ def read_calibration(path: str | Path) -> ImuErrorModel:
     doc = json.loads(Path(path).read_text(encoding="utf-8"))
     if doc.get("format") != FORMAT or doc.get("version", 0) > VERSION:
         raise ValueError(f"{path}: not a {FORMAT} file of version {VERSION} or older")
+    return model_from_document(doc)
+
+
+def model_from_document(doc: dict) -> ImuErrorModel:
+    """The deterministic error model a calibration document describes."""
     a, g = doc["accelerometer"], doc["gyroscope"]
     return ImuErrorModel(accel_matrix=a["matrix"], accel_bias=a["bias"], gyro_matrix=g["matrix"], gyro_bias=g["bias"],
                          g_sensitivity=g["g_sensitivity"] if g.get("g_sensitivity") is not None else np.zeros((3, 3)))

@@ -15,11 +15,11 @@ from pathlib import Path
 import jinja2
 import numpy as np
 
-from analysis.error_model import ImuErrorModel, compensate
+from analysis.error_model import compensate
 from bench.runstore import read_analysis, read_analysis_tables
 from reports import figures
 from reports.acceptance import AcceptanceRecord
-from reports.calibration_file import c_header
+from reports.calibration_file import c_header, model_from_document
 
 _D, _G0 = np.pi / 180.0, 9.80665
 
@@ -48,8 +48,7 @@ def _calibration_section(path, imu: str, out_dir: Path, serial: str) -> dict:
     doc = json.loads(attrs["calibration_json"])
     tables = read_analysis_tables(path, "calibration", imu)
     a, g = doc["accelerometer"], doc["gyroscope"]
-    model = ImuErrorModel(accel_matrix=a["matrix"], accel_bias=a["bias"], gyro_matrix=g["matrix"], gyro_bias=g["bias"],
-                          g_sensitivity=g["g_sensitivity"] if g["g_sensitivity"] is not None else np.zeros((3, 3)))
+    model = model_from_document(doc)
     omega, force = compensate(model, tables["gyro"], tables["accel"])
     steps = {**tables, "kind": [k.decode() if isinstance(k, bytes) else str(k) for k in tables["kind"]]}
     blocks = [
