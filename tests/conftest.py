@@ -35,3 +35,12 @@ def write(tmp_path):
 def station_text():
     """The built-in station's YAML, to derive variants from."""
     return BUILTIN_STATION
+
+
+ONE_AXIS = "    - {name: rotary, axis: +z, range: continuous, rate_limit: 500 deg/s, acceleration_limit: 200 deg/s^2}\n"
+
+
+def with_axes(station_text: str, axes: str) -> str:
+    """The built-in station's text with its table axes replaced by ``axes`` (YAML list items)."""
+    start = station_text.index("  axes:\n") + len("  axes:\n")
+    return station_text[:start] + axes + station_text[station_text.index("  simulation:\n"):]

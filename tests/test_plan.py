@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from bench.plan import compile_plan
 from bench.procedure import load_procedure
 from bench.station import load_station
-from tests.conftest import PROCEDURES
+from tests.conftest import ONE_AXIS, PROCEDURES, with_axes
 
 
 def body_to_base(station, angles, mount=None):
@@ -34,15 +34,6 @@ TILT_TURN = """
     - {name: tilt, axis: +x, range: [-180 deg, 180 deg], rate_limit: 100 deg/s, acceleration_limit: 100 deg/s^2}
     - {name: turn, axis: +z, range: continuous, rate_limit: 1000 deg/s, acceleration_limit: 500 deg/s^2}
 """
-THREE_AXES = """
-    - {name: outer, axis: +z, range: continuous, rate_limit: 500 deg/s, acceleration_limit: 300 deg/s^2}
-    - {name: middle, axis: +y, range: continuous, rate_limit: 500 deg/s, acceleration_limit: 500 deg/s^2}
-    - {name: inner, axis: +x, range: continuous, rate_limit: 1000 deg/s, acceleration_limit: 1000 deg/s^2}
-"""
-
-
-def axes_block(text):
-    return "\n" + "\n".join("  " + line for line in text.strip("\n").splitlines()) + "\n"
 
 
 def test_multiposition_is_27_positions_in_three_sweeps_through_gravity(station):
@@ -97,8 +88,7 @@ def test_static_and_calibration_procedures(station):
 
 
 def test_same_procedure_runs_on_a_two_axis_tilt_turn_table(station_text, write):
-    st = variant(station_text, write, station_text[station_text.index("  axes:\n") + 8 : station_text.index("  simulation:\n")],
-                 axes_block(TILT_TURN).lstrip("\n"))
+    st = load_station(write("station.yaml", with_axes(station_text, TILT_TURN.lstrip("\n"))))
     assert st.chain.n == 2
     plan = compile_plan(load_procedure(PROCEDURES / "multiposition.yaml"), st)
     assert plan.ok, plan.violations
@@ -143,9 +133,7 @@ def test_rate_acceleration_and_continuity_limits(write, station_text):
 
 
 def test_single_axis_table_needs_fixture_changes(write, station_text):
-    one_axis = "    - {name: rotary, axis: +z, range: continuous, rate_limit: 500 deg/s, acceleration_limit: 200 deg/s^2}\n"
-    old = station_text[station_text.index("  axes:\n") + 8 : station_text.index("  simulation:\n")]
-    st = variant(station_text, write, old, one_axis)
+    st = load_station(write("station.yaml", with_axes(station_text, ONE_AXIS)))
     plan = compile_plan(load_procedure(PROCEDURES / "multiposition.yaml"), st)
     assert len(plan.violations) >= 24 and "change the fixture with a prompt step" in plan.violations[0]
     proc = write("six.yaml", """
@@ -169,9 +157,7 @@ def test_single_axis_table_needs_fixture_changes(write, station_text):
 
 
 def test_rate_about_an_unaligned_imu_axis_is_refused(write, station_text):
-    one_axis = "    - {name: rotary, axis: +z, range: continuous, rate_limit: 500 deg/s, acceleration_limit: 200 deg/s^2}\n"
-    old = station_text[station_text.index("  axes:\n") + 8 : station_text.index("  simulation:\n")]
-    st = variant(station_text, write, old, one_axis)
+    st = load_station(write("station.yaml", with_axes(station_text, ONE_AXIS)))
     proc = write("p.yaml", "procedure: p\nsteps:\n  - position: {attitude: {up: +z}}\n  - rate: {about: +x, rate: 10 deg/s, record: 1 s}\n")
     plan = compile_plan(load_procedure(proc), st)
     assert len(plan.violations) == 1 and "no table axis is aligned with IMU axis +x" in plan.violations[0]

@@ -16,7 +16,7 @@ from bench.procedure import load_procedure
 from bench.runner import run_plan
 from bench.runstore import read_run_info, read_step
 from bench.station import load_station
-from tests.conftest import PROCEDURES
+from tests.conftest import ONE_AXIS, PROCEDURES, with_axes
 
 SHORT = """
 procedure: short
@@ -207,9 +207,7 @@ def test_several_imus_each_with_their_own_parameters(write, tmp_path, station_te
 
 
 def test_fixture_change_on_a_single_axis_table(write, tmp_path, station_text):
-    one_axis = "    - {name: rotary, axis: +z, range: continuous, rate_limit: 500 deg/s, acceleration_limit: 200 deg/s^2}\n"
-    old = station_text[station_text.index("  axes:\n") + 8 : station_text.index("  simulation:\n")]
-    config = load_station(write("one.yaml", station_text.replace(old, one_axis)))
+    config = load_station(write("one.yaml", with_axes(station_text, ONE_AXIS)))
     proc = write("fx.yaml", """
         procedure: fixture
         steps:
