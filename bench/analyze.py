@@ -23,7 +23,8 @@ from analysis.reference import body_inputs, step_reference
 from bench import __version__
 from bench.errors import RunFileError
 from bench.runstore import RunReader, write_analysis
-from reports.calibration_file import calibration_document, write_json_atomic
+from bench.files import write_json_atomic
+from reports.calibration_file import calibration_document
 
 STATIC_RATE = math.radians(1e-3)  # rad/s: a step whose table turns slower than this is static
 

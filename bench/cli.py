@@ -432,7 +432,7 @@ def cmd_simulate(args) -> int:
             print(f"  {name}: {what} on {path}{link}")
         text = bench.station_text("rtu" if args.rtu and args.station_transport == "rtu" else "tcp")
         if args.write_station:
-            from reports.calibration_file import write_text_atomic
+            from bench.files import write_text_atomic
 
             write_text_atomic(Path(args.write_station), text)
             print(f"station file: {args.write_station}")

@@ -33,7 +33,8 @@ from bench import __version__
 from bench.analyze import chain_and_site, run_identity
 from bench.errors import RunFileError
 from bench.runstore import RunReader, write_analysis
-from reports.calibration_file import read_calibration, write_json_atomic
+from bench.files import write_json_atomic
+from reports.calibration_file import read_calibration
 
 CHANNELS = ("gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z")
 DECIMATE_HZ = 10.0  # rate at which the Kalman estimates are stored

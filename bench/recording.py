@@ -106,7 +106,8 @@ def analyze_recording(path, out_dir=None, latitude_deg=None, height_m=0.0, full_
     warnings; raises :class:`NotEnoughData` when the recording cannot be calibrated."""
     from bench import __version__
     from bench.analyze import DutCalibration
-    from reports.calibration_file import calibration_document, write_json_atomic
+    from bench.files import write_json_atomic
+    from reports.calibration_file import calibration_document
 
     rec = read_recording(path)
     segments = find_segments(rec.time, rec.ref_rate, rec.ref_force)

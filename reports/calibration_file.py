@@ -16,8 +16,6 @@ a file.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -42,27 +40,6 @@ def calibration_document(cal: Calibration, dut: str, run_id: str, software_versi
                       "bias_sigma": _list(g.bias_sigma), "matrix_sigma": _list(g.matrix_sigma),
                       "g_sensitivity_sigma": _list(g.g_sensitivity_sigma)},
     }
-
-
-def write_text_atomic(path: str | Path, text: str) -> Path:
-    """Write then rename, so the file is either absent, old, or complete."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def write_json_atomic(path: str | Path, document: dict) -> Path:
-    return write_text_atomic(path, json.dumps(document, indent=2) + "\n")
 
 
 def read_calibration(path: str | Path) -> ImuErrorModel:
