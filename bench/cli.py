@@ -7,10 +7,12 @@ import json
 import logging
 import math
 import sys
+import traceback
 from pathlib import Path
 
 from bench import __version__
 from bench.errors import BenchError, PlanRefused
+from bench.names import check_label, check_serial
 from bench.plan import Plan, compile_plan
 from bench.procedure import load_procedure
 from bench.station import load_station
@@ -33,15 +35,20 @@ def _compile(args) -> Plan:
 
 
 def _describe_step(step, axis_names) -> str:
+    """The step's table command in one line; a refused step says so (its
+    command may be incomplete: a rate step with no axis to carry it has none)."""
+    refused = "  [refused: see the violations]" if step.refused else ""
     if step.kind == "position":
         angles = ", ".join(f"{n} {math.degrees(a):8.3f}" for n, a in zip(axis_names, step.targets))
-        return f"angles [{angles}] deg"
+        return f"angles [{angles}] deg" + refused
     if step.kind == "rate":
+        if step.rate is None:
+            return f"about {step.about or '?'}: no table axis" + refused
         text = f"{step.rate_axis} at {math.degrees(step.rate):8.3f} deg/s, ramp {math.degrees(step.acceleration):g} deg/s^2"
-        return text + (f", {step.revolutions} rev" if step.revolutions else "")
+        return text + (f", {step.revolutions} rev" if step.revolutions else "") + refused
     if step.kind == "wait":
         return "hold"
-    return f"prompt: {step.message}" + (" (fixture change)" if step.fixture else "")
+    return f"prompt: {step.message}" + (" (fixture change)" if step.fixture else "") + refused
 
 
 def cmd_plan(args) -> int:
@@ -54,6 +61,9 @@ def cmd_plan(args) -> int:
               f"{s.name[:28]:<28}  {_describe_step(s, names)}")
     print(f"{len(plan.steps)} steps, estimated duration {_duration(plan.estimated_duration)} "
           f"({plan.estimated_duration:.0f} s)")
+    for w in plan.warnings:
+        print(f"warning: {w}")
+    # (calibration-coverage warnings of the procedure's analyses go here)
     if plan.violations:
         print(f"\n{len(plan.violations)} limit violation(s); this procedure will not run on this station:")
         for v in plan.violations:
@@ -76,8 +86,7 @@ def resolve_serials(config, duts: list[str] | None, ask=None) -> list[str]:
         serials = [imu.serial for imu in config.imus]
     seen = {}
     for imu, serial in zip(config.imus, serials):
-        if not serial.strip():
-            raise BenchError(f"IMU {imu.name} has no serial number")
+        check_serial(serial, f"the DUT serial of {imu.name}")
         if serial in seen:
             raise BenchError(f"serial {serial!r} is given to both {seen[serial]} and {imu.name}; every DUT of a batch needs its own")
         seen[serial] = imu.name
@@ -124,12 +133,12 @@ def cmd_run(args) -> int:
     operator = AutoOperator() if config.simulated or args.yes else TerminalOperator()
     progress = Progress(len(plan.steps), plan.estimated_duration, enabled=not args.quiet)
     outcome = run_plan(plan, args.out, operator, seed=args.seed, operator_name=args.operator or "", progress=progress)
-    return _after_run(plan, outcome, limits, args.operator)
+    return _ended(plan, outcome, limits, args.operator)
 
 
 def _resume(args) -> int:
     from bench.operator import AutoOperator, TerminalOperator
-    from bench.progress import Progress
+    from bench.progress import Progress, step_number
     from bench.resume import resume_point
     from bench.runner import run_plan
 
@@ -138,11 +147,13 @@ def _resume(args) -> int:
     limits = _load_limits(args.limits)
     simulated = plan.station.simulated
     operator = AutoOperator() if simulated or args.yes else TerminalOperator()
-    print(f"resuming run {point.run_id} at step {point.first_step} of {len(plan.steps)}"
-          + (" (re-simulating the stored steps first)" if simulated else ""), file=sys.stderr)
+    first, n = point.first_step, len(plan.steps)
+    stored = f"steps 0-{first - 1} are" if first > 1 else "step 0 is"
+    print(f"resuming run {point.run_id} at {step_number(first, n)}"
+          + (f"; {stored} stored and re-simulated first, unrecorded" if simulated and first else ""), file=sys.stderr)
     progress = Progress(len(plan.steps), plan.estimated_duration, enabled=not args.quiet)
     outcome = run_plan(plan, None, operator, operator_name=args.operator or "", progress=progress, resume=point)
-    return _after_run(plan, outcome, limits, args.operator)
+    return _ended(plan, outcome, limits, args.operator)
 
 
 def cmd_replay(args) -> int:
@@ -161,7 +172,26 @@ def cmd_replay(args) -> int:
     outcome = run_plan(plan, out, AutoOperator(), seed=src.seed, station=station, progress=progress, mode="replay",
                        attrs={"replay_source_run_id": src.run_id, "replay_source_sha256": src.sha256,
                               "replay_source_path": str(src.path)})
-    return _after_run(plan, outcome, limits, None)
+    return _ended(plan, outcome, limits, None)
+
+
+def _ended(plan, outcome, limits, operator: str | None) -> int:
+    """After ``run_plan``. A run file whose writes failed even in the room kept
+    for the end cannot be closed: HDF5 would crash the process doing so, or at
+    exit; the process then ends here without HDF5's teardown, the file as it
+    was on disk (its complete steps intact, ``bench run --resume`` once there
+    is room)."""
+    import os
+
+    if not outcome.file_broken:
+        return _after_run(plan, outcome, limits, operator)
+    result = outcome.result
+    print(f"run {outcome.run_id}: {result.status}, {result.steps_completed}/{len(plan.steps)} steps -> {outcome.path}")
+    print(f"reason: {result.reason}; the run file could not be completed: its complete steps are kept, "
+          f"bench run --resume {outcome.path} continues it once there is room", file=sys.stderr)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(EXIT_ABORTED)
 
 
 def _after_run(plan, outcome, limits, operator: str | None) -> int:
@@ -206,39 +236,60 @@ def _cancelled_before_start(plan, args, limits, reason: str) -> int:
 
 
 def _report(path, limits, operator) -> int:
-    """Write report.json (atomically, first) and report.html; print the outcome
-    only once the record is stored. A record that cannot be stored fails the run."""
-    from bench.runstore import mark_failed
-    from reports.acceptance import evaluate, write_record
+    """Evaluate the run, store the new acceptance record (exclusively, first),
+    then report.html; print the outcome only once the record is stored. A
+    record that cannot be stored makes the command fail and leaves the run
+    file and every earlier record as they were."""
+    from reports.acceptance import EXIT_ZERO, evaluate
     from reports.html_report import write_report
-    from reports.limits import Limits
+    from reports.limits import NO_LIMITS
+    from reports.records import latest_record_id, new_record_id, run_folder, store_record
 
     path = Path(path)
-    limits = limits or Limits("(none)", "", "", "", ())
-    record = evaluate(path, limits, operator)
-    out_dir = path.with_suffix("")
+    limits = limits or NO_LIMITS
+    _refuse_live(path, "report on")
+    record = evaluate(path, limits, operator, new_record_id(), latest_record_id(path))
     try:
-        stored = write_record(record, out_dir / "report.json")
-    except OSError as exc:
-        reason = f"the acceptance record could not be written: {exc}"
-        try:
-            mark_failed(path, reason)
-        except OSError:
-            pass
-        print(f"bench: FAILED: {reason}; no result is valid for this run", file=sys.stderr)
+        stored = store_record(record, path)
+    except BenchError as exc:
+        print(f"bench: FAILED: the acceptance record could not be stored: {exc}; no result is valid for this evaluation "
+              "(the run file and earlier records are unchanged)", file=sys.stderr)
         return EXIT_ABORTED
-    html = write_report(path, record, out_dir)
     for d in record.duts:
-        counts = {o: sum(m.outcome == o for m in d.measurements) for o in ("pass", "marginal", "fail", "not measured")}
-        print(f"DUT {d.serial}: {d.outcome.upper()}  ({', '.join(f'{n} {o}' for o, n in counts.items())})")
+        c = d.counts()
+        print(f"DUT {d.serial}: {d.outcome.upper()}  ({c['pass']} pass, {c['conditional']} conditional, {c['fail']} fail, "
+              f"{c['not measured']} not measured; {c['marginal']} marginal)")
+        for reason in d.reasons if d.outcome != "pass" else ():
+            print(f"  - {reason}")
         for m in d.measurements:
-            if m.outcome in ("fail", "marginal"):
-                margin = "-" if m.margin is None else f"{m.margin:.4g}"
-                value = "not measured" if m.value is None else f"{m.value:.5g}"
-                print(f"  {m.outcome:<9} {m.name:<28} {value:>12} {m.unit:<16} margin {margin}")
+            if m.outcome in ("fail", "conditional") or m.marginal:
+                shown = "marginal" if m.outcome == "pass" else m.outcome
+                sigma = "" if m.sigma is None else f" ± {m.sigma:.3g}"
+                print(f"  {shown:<11} {m.name:<28} {m.value:>12.5g}{sigma} {m.unit:<16} margin {m.margin:.4g}")
+    rule = record.decision_rule
+    print(f"decision rule: {rule['rule']}" + (f", guard band w = {rule['k']:g} u" if rule["rule"] == "guarded" else "")
+          + f"; uncertainties expanded with k = {rule['k']:g} (about {100 * rule['coverage_probability']:.0f} % coverage)")
+    low_tur = sorted({m.name for d in record.duts for m in d.measurements if m.tur_low})
+    if low_tur:
+        print(f"warning: test uncertainty ratio below 4:1 for {len(low_tur)} measurement(s): {', '.join(low_tur[:6])}"
+              + (" ..." if len(low_tur) > 6 else ""), file=sys.stderr)
     hint = " (no limits given: use --limits reports/limits/NAME.yaml)" if not limits.limits else ""
-    print(f"batch {record.outcome.upper()}{hint}: record {stored}, report {html}")
-    return EXIT_OK if record.outcome in ("pass", "marginal", "not evaluated") else EXIT_ABORTED
+    print(f"batch {record.outcome.upper()}{hint}: record {stored}")
+    code = EXIT_OK if record.outcome in EXIT_ZERO else EXIT_ABORTED
+    try:
+        html = write_report(path, record, run_folder(path), stored.with_suffix(".html"))
+    except BenchError as exc:
+        print(f"bench: the record is stored, but the HTML report could not be written: {exc}", file=sys.stderr)
+        return EXIT_ABORTED
+    print(f"report {html}")
+    return code
+
+
+def _refuse_live(path: Path, doing: str) -> None:
+    from bench.runstore import is_being_written
+
+    if is_being_written(path):
+        raise BenchError(f"{path}: the run is still being written by another process; {doing} it once it has ended")
 
 
 def _noise_run(path, out_dir, calibrations) -> int:
@@ -264,15 +315,14 @@ def cmd_report(args) -> int:
     return _report(Path(args.run), _load_limits(args.limits), args.operator)
 
 
-def _calibrate_run(path, out_dir, full_g: bool, header: bool = False) -> int:
+def _calibrate_run(path, out_dir, full_g: bool) -> int:
     from bench.analyze import analyze_run
 
-    return _report_calibrations(path, lambda: analyze_run(path, out_dir, full_g=full_g), header)
+    return _report_calibrations(path, lambda: analyze_run(path, out_dir, full_g=full_g))
 
 
-def _report_calibrations(path, analyse, header: bool = False) -> int:
+def _report_calibrations(path, analyse) -> int:
     from analysis.deterministic import NotEnoughData
-    from reports.calibration_file import c_header
     from reports.calibration_summary import format_summary
 
     try:
@@ -282,10 +332,7 @@ def _report_calibrations(path, analyse, header: bool = False) -> int:
         return EXIT_ABORTED
     for r in results:
         print(format_summary(f"calibration of {r.imu} (DUT {r.serial}) -> {r.path}", r.calibration, r.residuals))
-        if header:
-            target = r.path.with_name("calibration.h")
-            target.write_text(c_header(json.loads(r.path.read_text())))
-            print(f"  C header -> {target}")
+        print(f"  C header -> {r.header}")
     return EXIT_OK
 
 
@@ -298,17 +345,19 @@ def cmd_analyze(args) -> int:
             print(text, file=sys.stderr if text.startswith("warning") else sys.stdout)
 
         return _report_calibrations(path, lambda: [analyze_recording(
-            path, args.out, latitude_deg=args.latitude, height_m=args.height, full_g=args.full_g, dut=args.dut, report=report)],
-            args.format == "c-header")
-    return _calibrate_run(path, args.out, args.full_g, args.format == "c-header")
+            path, args.out, latitude_deg=args.latitude, height_m=args.height, full_g=args.full_g, dut=args.dut, report=report)])
+    return _calibrate_run(path, args.out, args.full_g)
 
 
 def cmd_export(args) -> int:
     from bench.analyze import run_recording
     from bench.recording import write_recording
 
+    from bench.files import open_atomic
+
     imu, columns = run_recording(args.run, args.imu)
-    write_recording(args.csv, *columns)
+    with open_atomic(args.csv) as f:
+        write_recording(f, *columns)
     print(f"{imu}: {len(columns[0])} samples -> {args.csv}")
     return EXIT_OK
 
@@ -317,40 +366,58 @@ def cmd_runs(args) -> int:
     from bench.runstore import read_run_info
 
     folder = Path(args.dir)
+    if folder.exists() and not folder.is_dir():
+        raise BenchError(f"{folder}: is a file, not a folder of runs")
     files = sorted(folder.glob("*.h5")) if folder.is_dir() else []
     if not files:
         print(f"no run files in {folder}")
         return EXIT_OK
-    print(f"{'run id':<26}  {'status':<11}  {'mode':<8}  {'procedure':<14}  {'steps':>9}  {'started (UTC)':<24}  file")
+    rows = [("run id", "status", "mode", "steps", "started (UTC)", "outcome", "DUTs", "procedure", "file")]
     for f in files:
         try:
             info = read_run_info(f)
-        except BenchError as exc:
-            print(f"{'?':<26}  {'unreadable':<11}  {'':<8}  {'':<14}  {'':>9}  {'':<24}  {f} ({exc})")
-            continue
-        a = info.attrs
-        steps = f"{a['steps_completed']}/{a['steps_planned']}"
-        print(f"{a['run_id']:<26}  {info.shown_status:<11}  {a['mode']:<8}  {a['procedure_name'][:14]:<14}  {steps:>9}  "
-              f"{a['started_utc']:<24}  {f}")
+            a = info.attrs
+            duts = ",".join(json.loads(a["dut_serials"]).values())
+            rows.append((str(a["run_id"]), info.shown_status, str(a["mode"]), f"{a['steps_completed']}/{a['steps_planned']}",
+                         str(a["started_utc"]) or "-", _current_outcome(f), duts, str(a["procedure_name"]), str(f)))
+        except Exception as exc:  # one bad file is listed as such; it never hides the others
+            rows.append(("?", "unreadable", "", "", "", "", "", "", f"{f} ({exc})"))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]) - 1)]
+    for r in rows:
+        print("  ".join(c.ljust(w) for c, w in zip(r, widths)) + "  " + r[-1])
     return EXIT_OK
 
 
+def _current_outcome(run_path: Path) -> str:
+    """The outcome of the run's current acceptance record, '-' if it has none."""
+    from reports.records import CURRENT, run_folder
+
+    try:
+        return str(json.loads((run_folder(run_path) / CURRENT).read_text(encoding="utf-8"))["outcome"]).upper()
+    except (OSError, ValueError, KeyError, TypeError):
+        return "-"
+
+
 def cmd_show(args) -> int:
-    from bench.runstore import read_run_info
+    from bench.runstore import is_being_written, read_analysis, read_run_info
+    from reports.records import list_records
 
     info = read_run_info(args.run)
     a = info.attrs
+    live = is_being_written(args.run)
+    status = "running (being written now)" if live else info.shown_status
     print(f"run        {a['run_id']}  ({info.path})")
-    print(f"status     {info.shown_status}" + (f": {a['abort_reason']}" if a.get("abort_reason") else ""))
+    print(f"status     {status}" + (f": {a['abort_reason']}" if a.get("abort_reason") else ""))
     print(f"mode       {a['mode']}   software {a['software_version']}   seed {a['seed']}")
-    print(f"procedure  {a['procedure_name']}  {a['procedure_path']}  sha256 {a['procedure_sha256'][:16]}...")
-    print(f"station    {a['station_name']}  {a['station_path']}  sha256 {a['station_sha256'][:16]}...")
+    print(f"procedure  {a['procedure_name']}  {a['procedure_path']}  sha256 {str(a['procedure_sha256'])[:16]}...")
+    print(f"station    {a['station_name']}  {a['station_path']}  sha256 {str(a['station_sha256'])[:16]}...")
     print(f"operator   {a['operator'] or '-'}")
     print(f"times      created {a['created_utc']}  started {a['started_utc']}  ended {a['ended_utc'] or '-'}")
     print(f"table      stopped at the end: {a.get('table_stopped', '?')}")
     for name, imu in info.imus.items():
         total = sum(s.samples.get(name, 0) for s in info.steps)
-        print(f"imu        {name}: serial {imu['serial']}, {imu['backend']}, {imu['sample_rate_hz']:g} Hz, {total} samples")
+        print(f"imu        {name}: serial {imu.get('serial', '?')}, {imu.get('backend', '?')}, {imu.get('sample_rate_hz', '?')} Hz, "
+              f"{total} samples")
         link = {k[5:].replace("_", " "): v for k, v in imu.items() if k.startswith("link_")}
         if link:
             print("           link: " + ", ".join(f"{k} {v}" for k, v in link.items()))
@@ -359,10 +426,18 @@ def cmd_show(args) -> int:
         kinds[s.kind] = kinds.get(s.kind, 0) + 1
     print(f"steps      {len(info.steps)} stored of {a['steps_planned']} planned ("
           + ", ".join(f"{n} {k}" for k, n in kinds.items()) + ")")
-    from bench.runstore import read_analysis
-
-    done = [f"{name} ({', '.join(read_analysis(args.run, name))})" for name in ("calibration", "noise") if read_analysis(args.run, name)]
+    done = [] if live else [f"{name} ({', '.join(found)})" for name in ("calibration", "noise") if (found := read_analysis(args.run, name))]
     print(f"analyses   {', '.join(done) if done else '-'}")
+    records = list_records(args.run)
+    if records:
+        print(f"records    {len(records)} acceptance record(s), newest last (the current one):")
+        for r in records:
+            if r.problem:
+                print(f"             {r.path.name}: {r.problem}")
+            else:
+                print(f"             {r.record_id}  {r.outcome.upper():<13}  limits {r.limits_name}, {r.rule}  ({r.path})")
+    else:
+        print("records    - (bench report RUN.h5 --limits FILE makes one)")
     ends = [s.t_end for s in info.steps if not math.isnan(s.t_end)]
     if ends:
         print(f"duration   {_duration(max(ends))} of run time")
@@ -374,8 +449,20 @@ def cmd_show(args) -> int:
     return EXIT_OK
 
 
+def cmd_verify(args) -> int:
+    from reports.records import verify
+
+    checks = verify(args.record)
+    for c in checks:
+        print(f"{'ok' if c.ok else 'FAILED':<7} {c.what:<12} {c.detail}")
+    bad = [c for c in checks if not c.ok]
+    print(f"{args.record}: " + ("verified: the record and everything it relied on are unchanged" if not bad else
+                                 f"NOT verified: {len(bad)} check(s) failed"))
+    return EXIT_OK if not bad else EXIT_ABORTED
+
+
 FAULT_KINDS = ("corrupt", "drop", "silence", "table-fault", "stall", "mute-modbus")
-DEFAULT_LINK_DIR = "/tmp/imu-bench-virtual"
+DEFAULT_LINK_DIR = "the user's own: $XDG_RUNTIME_DIR/imu-bench, else /tmp/imu-bench-UID"  # drivers.sim.instance.user_folder
 
 
 def parse_fault(spec: str) -> tuple[float, str, str, float]:
@@ -403,6 +490,7 @@ def cmd_simulate(args) -> int:
     import signal
     import threading
 
+    from drivers.sim.instance import user_folder
     from drivers.sim.virtual_bench import VirtualBench, VirtualBenchOptions
 
     config = load_station(args.station)
@@ -418,24 +506,28 @@ def cmd_simulate(args) -> int:
         datagram = int(args.datagram, 0)
     except ValueError:
         raise BenchError(f"--datagram {args.datagram!r}: expected an identifier such as 0x93") from None
-    options = VirtualBenchOptions(port=args.port, rtu=args.rtu, datagram=datagram, link_dir=args.link_dir,
+    link_dir = Path(args.link_dir) if args.link_dir else user_folder()
+    options = VirtualBenchOptions(port=args.port, rtu=args.rtu, datagram=datagram, link_dir=str(link_dir),
                                   seed=args.seed, word_order=args.word_order)
     stop = threading.Event()
-    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    # the links are removed on the way out: Ctrl-C, kill (TERM) and a closed terminal (HUP) all end here
+    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     bench = VirtualBench(config, options)
     try:
         bench.start()
         print(f"virtual bench {config.name}: Modbus TCP 127.0.0.1:{bench.tcp_port} (unit {options.unit})")
         for name, path in bench.device_paths().items():
             what = "Modbus RTU" if name == "table-rtu" else f"STIM300 0x{datagram:02X}"
-            link = f" (link {Path(args.link_dir) / name})" if args.link_dir else ""
-            print(f"  {name}: {what} on {path}{link}")
+            print(f"  {name}: {what} on {path} (link {link_dir / name})")
         text = bench.station_text("rtu" if args.rtu and args.station_transport == "rtu" else "tcp")
         if args.write_station:
             from bench.files import write_text_atomic
 
             write_text_atomic(Path(args.write_station), text)
             print(f"station file: {args.write_station}")
+        elif bench.is_users_own and args.station is None and (datagram, args.word_order, args.station_transport) == (0x93, "big", "tcp"):
+            print("station file: stations/virtual-bench.yaml (its `virtual-bench` port and devices find this bench), e.g.\n"
+                  "  bench run procedures/quick-calibration.yaml --station stations/virtual-bench.yaml")
         else:
             print("station file (save it and pass it to bench run --station):\n" + text)
         print("ready; Ctrl-C stops the virtual bench", flush=True)
@@ -475,6 +567,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="bench", description="Rate-table test bench for IMU calibration and acceptance.")
     p.add_argument("--version", action="version", version=f"bench {__version__}")
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    p.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = p.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="run a procedure on the station (the built-in simulated bench by default)")
@@ -498,10 +591,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     analyze = sub.add_parser("analyze", help="calibrate the IMUs of a run file or of a recording CSV")
     analyze.add_argument("input", help="RUN.h5, or RECORDING.csv (see docs/csv-import.md)")
-    analyze.add_argument("--out", help="folder for SERIAL/calibration.json (default: beside the input, named after it)")
+    analyze.add_argument("--out", help="folder for SERIAL/calibration.json and calibration.h (default: beside the input, named after it)")
     analyze.add_argument("--full-g", action="store_true", help="fit the full 3x3 gyro g-sensitivity instead of its diagonal")
     analyze.add_argument("--format", choices=("json", "c-header"), default="json",
-                         help="c-header: also write SERIAL/calibration.h for firmware")
+                         help="accepted for compatibility, no longer needed: calibration.h is always written with calibration.json")
     analyze.add_argument("--latitude", type=float, help="CSV only: site latitude, deg (checks the reference's gravity)")
     analyze.add_argument("--height", type=float, default=0.0, help="CSV only: site height, m")
     analyze.add_argument("--dut", default="recording", help="CSV only: the DUT serial (default: 'recording')")
@@ -540,19 +633,23 @@ def build_parser() -> argparse.ArgumentParser:
 
     sim = sub.add_parser("simulate", help="serve the simulated bench over Modbus and STIM300 ptys for bench run --station")
     sim.add_argument("--station", help="simulated station to serve (default: the built-in one)")
-    sim.add_argument("--port", type=int, default=5020, help="Modbus TCP port on 127.0.0.1 (0: any free port; default 5020)")
+    sim.add_argument("--port", type=int, default=0, help="Modbus TCP port on 127.0.0.1 (default 0: a free one)")
     sim.add_argument("--rtu", action="store_true", help="also serve Modbus RTU on a pty")
     sim.add_argument("--station-transport", choices=("tcp", "rtu"), default="tcp", help="which Modbus the station file uses")
     sim.add_argument("--datagram", default="0x93", help="STIM300 datagram identifier the IMUs send (default 0x93)")
     sim.add_argument("--word-order", choices=("big", "little"), default="big", help="float32 register word order")
     sim.add_argument("--seed", type=int, default=0, help="seed of the simulated IMUs' noise (default 0)")
-    sim.add_argument("--link-dir", default=DEFAULT_LINK_DIR,
-                     help=f"folder for stable links to the ptys (default {DEFAULT_LINK_DIR}, as stations/virtual-bench.yaml expects)")
+    sim.add_argument("--link-dir", help=f"folder for the pty links (default {DEFAULT_LINK_DIR}, which "
+                     "stations/virtual-bench.yaml finds; any other: use --write-station)")
     sim.add_argument("--write-station", metavar="FILE", help="write the station file for this bench to FILE")
     sim.add_argument("--fault", action="append", metavar="SPEC",
                      help="inject a fault: KIND[:TARGET[:PROBABILITY]][@SECONDS], kinds " + ", ".join(FAULT_KINDS))
     sim.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     sim.set_defaults(func=cmd_simulate)
+
+    verify = sub.add_parser("verify", help="check an acceptance record's seal and the files it relied on")
+    verify.add_argument("record", help="RUN/records/RECORD_ID.json (or RUN/report.json, the current record)")
+    verify.set_defaults(func=cmd_verify)
 
     show = sub.add_parser("show", help="summarise one stored run")
     show.add_argument("run")
@@ -561,13 +658,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+EXIT_INTERNAL = 3
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s",
                         stream=sys.stderr)
     try:
+        _check_names(args)
         return args.func(args)
     except BenchError as exc:
+        if args.debug:
+            traceback.print_exc()
         print(f"bench: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
@@ -576,6 +679,27 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into a pager or head that closed early
         sys.stderr.close()
         return EXIT_OK
+    except OSError as exc:  # the environment: a folder that is a file, no permission, a full disk
+        if args.debug:
+            traceback.print_exc()
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"bench: {where}{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except Exception as exc:  # a bug: say so plainly; the traceback only on request
+        if args.debug:
+            traceback.print_exc()
+        print(f"bench: internal error: {type(exc).__name__}: {exc} (run again with --debug for the traceback, "
+              "and please report it)", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+def _check_names(args) -> None:
+    """Names given on the command line are checked before anything is read or moves."""
+    if getattr(args, "operator", None) is not None:
+        check_label(args.operator, "--operator")
+    dut = getattr(args, "dut", None)
+    for serial in [dut] if isinstance(dut, str) else dut or []:
+        check_serial(serial, "--dut")
 
 
 if __name__ == "__main__":  # pragma: no cover

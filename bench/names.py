@@ -55,17 +55,22 @@ def label_problem(value: str) -> str | None:
     return None
 
 
+def _shown(value) -> str:
+    text = str(value)
+    return repr(text if len(text) <= 40 else text[:40] + "...")
+
+
 def check_serial(value: str, what: str) -> str:
     problem = serial_problem(value)
     if problem:
-        raise InvalidName(f"{what} {value!r:.90} {problem}")
+        raise InvalidName(f"{what} {_shown(value)} {problem}")
     return value
 
 
 def check_label(value: str, what: str) -> str:
     problem = label_problem(value)
     if problem:
-        raise InvalidName(f"{what} {value!r:.90} {problem}")
+        raise InvalidName(f"{what} {_shown(value)} {problem}")
     return value
 
 

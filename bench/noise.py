@@ -6,8 +6,8 @@ Allan deviation with confidence intervals; the noise terms and Gauss-Markov
 parameters fitted to it, the correlation time also from the autocorrelation;
 then the paper's 6-state Kalman filter run over the record with the fitted
 parameters, its convergence times and the residuals before and after removing
-the tracked bias. Written as ``OUT/SERIAL/noise.json`` and stored under
-``/analysis/noise/IMU`` in the run file.
+the tracked bias. Written as ``OUT/SERIAL/noise.json`` and stored as
+analysis ``noise/IMU`` in the run's analysis store (:func:`bench.runstore.write_analysis`).
 
 Measurements for the filter are the compensated outputs minus the reference
 inputs when a calibration (``calibration.json``) is given; otherwise the
@@ -32,8 +32,9 @@ from analysis.reference import step_reference
 from bench import __version__
 from bench.analyze import chain_and_site, run_identity
 from bench.errors import RunFileError
-from bench.runstore import RunReader, write_analysis
+from bench.runstore import RunReader, read_run_info, write_analysis
 from bench.files import write_json_atomic
+from bench.names import safe_filename
 from reports.calibration_file import read_calibration
 
 CHANNELS = ("gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z")
@@ -152,15 +153,18 @@ def _measurement(step, imu: str, lo: int, hi: int, c: int, model, ref, block: in
 
 def analyze_noise(path, out_dir=None, calibrations: dict[str, str] | None = None) -> list[NoiseAnalysis]:
     """Noise analysis of every IMU of a static run; writes ``OUT/SERIAL/noise.json``
-    and ``/analysis/noise/IMU``."""
+    and the analysis ``noise/IMU``."""
     path = Path(path)
     out_dir = Path(out_dir) if out_dir is not None else path.with_suffix("")
     run_id, serials = run_identity(path)
+    status = read_run_info(path).status
+    if status != "complete":
+        raise RunFileError(f"{path}: the run is {status}, not complete; its noise cannot be analysed (nothing was written)")
     results = []
     for imu, serial in serials.items():
         r = noise_of_imu(path, imu, (calibrations or {}).get(imu))
         doc = noise_document(r, serial, run_id)
-        json_path = write_json_atomic(out_dir / serial / "noise.json", doc)
+        json_path = write_json_atomic(out_dir / safe_filename(serial) / "noise.json", doc)
         write_analysis(path, "noise", imu, {"noise_json": json.dumps(doc), "software_version": __version__}, {
             "taus_s": r.allan.taus_s, "adev": r.allan.adev, "adev_low": r.allan.low, "adev_high": r.allan.high,
             "edf": r.allan.edf, "alpha": r.allan.alpha, "kalman_time_s": r.kalman.time_s,

@@ -9,18 +9,22 @@ goes; the layout is documented in ``docs/run-format.md`` and is a contract.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
+import logging
 import math
 import os
 import uuid
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import datetime, timedelta, timezone
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 from bench.errors import RunFileError
+from bench.diskspace import Reserve, available_bytes, megabytes, write_problem
+from bench.files import ensure_folder, fsync_directory, write_bytes_atomic
 from bench.plan import Plan, PlanStep
 from drivers.imu.protocol import ImuSamples
 from drivers.table.protocol import TableStates
@@ -29,6 +33,7 @@ FORMAT = "bench-run"
 FORMAT_VERSION = 1
 STATUSES = ("running", "complete", "aborted", "failed")
 FLUSH_SECONDS = 5.0  # buffered data older than this is written and flushed
+log = logging.getLogger("bench")
 _STR = h5py.string_dtype()
 
 
@@ -50,12 +55,17 @@ class RunMeta:
     seed: int | None = None
 
 
-def _fsync_directory(folder: Path) -> None:
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+def _absolute(path: str) -> Path:
+    """A procedure file's absolute path, its folder resolved as the procedure
+    loader resolves includes (from the folder the file was named in, so a
+    symlinked file keeps its name and its includes their places)."""
+    p = Path(path)
+    return p.parent.resolve() / p.name
+
+
+class RunWriteError(RunFileError):
+    """The run file cannot take more data: a full disk, a file-size limit, an
+    I/O error. The message starts ``disk full:`` when it ran out of room."""
 
 
 class _Series:
@@ -63,10 +73,14 @@ class _Series:
 
     def __init__(self, group: h5py.Group, columns: dict[str, tuple[tuple[int, ...], np.dtype, str]], chunk_rows: int):
         self.group = group
-        self.buffers: dict[str, list[np.ndarray]] = {name: [] for name in columns}
+        self.datasets: dict[str, h5py.Dataset] = {}
         for name, (shape, dtype, unit) in columns.items():
             ds = group.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype, chunks=(chunk_rows, *shape))
             ds.attrs["unit"] = unit
+            self.datasets[name] = ds
+        self.buffers: dict[str, list[np.ndarray]] = {name: [] for name in columns}
+        self.chunk_rows = chunk_rows
+        self.row_bytes = sum(ds.dtype.itemsize * math.prod(ds.shape[1:]) for ds in self.datasets.values())
         self.pending = 0
         self.rows = 0
 
@@ -75,25 +89,34 @@ class _Series:
             self.buffers[name].append(array)
         self.pending += len(next(iter(arrays.values())))
 
+    def growth(self) -> int:
+        """Bytes the pending rows add to the file: whole chunks, as HDF5 allocates them."""
+        chunks = -(-(self.rows + self.pending) // self.chunk_rows) + (self.rows // -self.chunk_rows)
+        return chunks * self.chunk_rows * self.row_bytes
+
     def write(self) -> None:
         if not self.pending:
             return
+        end = self.rows + self.pending
         for name, parts in self.buffers.items():
-            data = np.concatenate(parts)
-            ds = self.group[name]
-            ds.resize(self.rows + len(data), axis=0)
-            ds[self.rows :] = data
+            parts[:] = [np.concatenate(parts)]
+            ds = self.datasets[name]
+            ds.resize(end, axis=0)
+            ds[self.rows :] = parts[0]
+        # the buffers are let go only once every column holds them: a failed write is repeated whole
+        for parts in self.buffers.values():
             parts.clear()
-        self.rows += self.pending
-        self.pending = 0
+        self.rows, self.pending = end, 0
 
 
 class StepWriter:
     """Writes one step's group; data are buffered and written every
-    ``FLUSH_SECONDS`` of samples and when the step ends."""
+    ``FLUSH_SECONDS`` of samples and when the step ends. Once the run file has
+    failed a write, new samples are not kept (the run is stopping)."""
 
     def __init__(self, run: "RunWriter", step: PlanStep, mounts: dict[str, np.ndarray]):
         self.run = run
+        self.index = step.index
         self.group = run.file["steps"].create_group(f"{step.index:04d}")
         g = self.group
         g.attrs.update(
@@ -106,31 +129,25 @@ class StepWriter:
             g.create_group("table"),
             {"time": ((), np.float64, "s"), "angle": ((n_axes,), np.float64, "rad"),
              "rate": ((n_axes,), np.float64, "rad/s"), "flags": ((n_axes,), np.uint16, "AxisFlag bits")},
-            chunk_rows=1024,
+            chunk_rows=TABLE_CHUNK_ROWS,
         )
         self.imus: dict[str, _Series] = {}
         for name, rate in run.imu_rates.items():
             ig = g.require_group("imu").create_group(name)
-            self.imus[name] = _Series(
-                ig,
-                {"time": ((), np.float64, "s"), "counter": ((), np.int64, "1"), "gyro": ((3,), np.float64, "rad/s"),
-                 "accel": ((3,), np.float64, "m/s^2"), "temperature": ((), np.float32, "degC"),
-                 "status": ((), np.uint16, "device status bits, 0 = ok")},
-                chunk_rows=8192,
-            )
+            self.imus[name] = _Series(ig, IMU_COLUMNS, chunk_rows=IMU_CHUNK_ROWS)
             ig.attrs.update(sample_rate_hz=rate, mount=mounts[name])
         self._flush_rows = {name: int(FLUSH_SECONDS * rate) for name, rate in run.imu_rates.items()}
-        run.file.flush()
+        run.store()
 
     def set(self, **attrs) -> None:
         self.group.attrs.update(attrs)
 
     def add_table(self, states: TableStates) -> None:
-        if len(states):
+        if len(states) and self.run.failure is None:
             self.table.add(time=states.time, angle=states.angle, rate=states.rate, flags=states.flags)
 
     def add_imu(self, name: str, samples: ImuSamples) -> None:
-        if len(samples):
+        if len(samples) and self.run.failure is None:
             self.imus[name].add(
                 time=samples.time, counter=samples.counter, gyro=samples.gyro, accel=samples.accel,
                 temperature=samples.temperature.astype(np.float32), status=samples.status,
@@ -139,21 +156,23 @@ class StepWriter:
                 self.flush()
 
     def flush(self) -> None:
-        self.table.write()
-        for series in self.imus.values():
-            series.write()
-        self.run.file.flush()
+        series = [self.table, *self.imus.values()]
+        self.run.store(lambda: [s.write() for s in series], growth=sum(s.growth() for s in series),
+                       what=f"the next samples of step {self.index}")
 
     def finish(self, status: str, **attrs) -> None:
         """Write what is buffered, then mark the step (``complete`` last, so a
         step that says complete holds all its data)."""
         self.flush()
-        for name, series in self.imus.items():
-            self.group["imu"][name].attrs["n_samples"] = series.rows
-        self.group["table"].attrs["n_samples"] = self.table.rows
-        self.group.attrs.update(attrs)
-        self.group.attrs["status"] = status
-        self.run.file.flush()
+
+        def mark() -> None:
+            for name, series in self.imus.items():
+                self.group["imu"][name].attrs["n_samples"] = series.rows
+            self.group["table"].attrs["n_samples"] = self.table.rows
+            self.group.attrs.update(attrs)
+            self.group.attrs["status"] = status
+
+        self.run.store(mark)
 
 
 class DiscardedStep:
@@ -177,20 +196,39 @@ class DiscardedStep:
         pass
 
 
+TABLE_CHUNK_ROWS, IMU_CHUNK_ROWS = 1024, 8192
+IMU_COLUMNS = {"time": ((), np.float64, "s"), "counter": ((), np.int64, "1"), "gyro": ((3,), np.float64, "rad/s"),
+               "accel": ((3,), np.float64, "m/s^2"), "temperature": ((), np.float32, "degC"),
+               "status": ((), np.uint16, "device status bits, 0 = ok")}
+METADATA_ROOM = 256 * 1024  # bytes a flush may add besides the samples (object headers, B-tree nodes)
+
+
 class RunWriter:
     """Creates a run file and fills it as the run goes (or, with :meth:`resume`,
-    continues an interrupted one)."""
+    continues an interrupted one).
+
+    Every write goes through :meth:`store`. A block of samples that would not
+    fit on the disk is not written: the run stops with ``disk full: ...``
+    (:class:`RunWriteError`), the reserve kept beside the run file is let go,
+    and the samples already buffered and the step's and run's status are
+    written into its room. A write that fails anyway is retried once in that
+    room (HDF5 recovers from a failed flush only so); if that fails too the
+    file is left as it is, ``broken``, and no more HDF5 calls are made on it.
+    """
 
     first_step = 0  # steps before this one are in the file already (a resumed run)
+    _link_before: dict[str, dict[str, int]] = {}  # link counters of the earlier sessions of a resumed run
+    failure: RunWriteError | None = None  # the first write that failed or would not fit
+    broken = False  # the file could not be brought to a consistent state
 
     def __init__(self, path: str | Path, plan: Plan, meta: RunMeta, mounts: dict[str, np.ndarray] | None = None):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        ensure_folder(self.path.parent)
         station = plan.station
-        self.axis_names = station.table.axis_names
-        self.imu_rates = {imu.name: imu.sample_rate_hz for imu in station.imus}
+        self._devices(plan)
         if self.path.exists():
             raise FileExistsError(f"{self.path}: a run file is never written over")
+        self._make_reserve("start a run")
         # made under a hidden name and renamed once its metadata is on disk: a kill during
         # creation leaves a stray '.NAME.partial', never a run file that does not open
         partial = self.path.with_name(f".{self.path.name}.partial")
@@ -208,9 +246,13 @@ class RunWriter:
         src.create_dataset("procedure", data=plan.procedure.text, dtype=_STR)
         src.create_dataset("station", data=station.text, dtype=_STR)
         files = src.create_group("procedure_files")
-        for i, sf in enumerate(plan.procedure.files):
+        paths = [_absolute(sf.path) for sf in plan.procedure.files]
+        for i, (sf, path) in enumerate(zip(plan.procedure.files, paths)):
             ds = files.create_dataset(f"{i:03d}", data=sf.text, dtype=_STR)
-            ds.attrs.update(path=sf.path, sha256=sf.sha256)
+            # every path absolute, and relative to the procedure's folder: a replay
+            # rebuilds the files' layout from them wherever the run was started from
+            ds.attrs.update(path=str(path), relative_path=Path(os.path.relpath(path, paths[0].parent)).as_posix(),
+                            sha256=sf.sha256)
         f.create_dataset("plan", data=json.dumps([plan_entry(s, self.axis_names) for s in plan.steps]), dtype=_STR)
         site = f.create_group("site")
         site.attrs.update(latitude_rad=station.site.latitude, height_m=station.site.height, heading_rad=station.site.heading,
@@ -231,9 +273,38 @@ class RunWriter:
                 _write_truth(g.create_group("truth"), imu.truth, imu.temperature)
         f.create_group("steps")
         self.completed = 0
-        self.durable()
+        try:
+            self.durable()
+        except RunWriteError:  # not even the metadata fitted: there is no run to keep
+            self.finish("aborted", str(self.failure))
+            partial.unlink(missing_ok=True)
+            raise
         os.rename(partial, self.path)
-        _fsync_directory(self.path.parent)
+        fsync_directory(self.path.parent)
+
+    def _devices(self, plan: Plan) -> None:
+        self.axis_names = plan.station.table.axis_names
+        self.imu_rates = {imu.name: imu.sample_rate_hz for imu in plan.station.imus}
+
+    def _reserve_path(self) -> Path:
+        return self.path.with_name(f".{self.path.name}.reserve")
+
+    def _make_reserve(self, doing: str) -> None:
+        """Hold the reserve, and refuse to start while the disk has no more room than it."""
+        size = self._reserve_size()
+        self.reserve = Reserve(self._reserve_path(), size, doing)
+        room, bound = available_bytes(self.path, keep=size)
+        if room < size:
+            self.reserve.release()
+            raise RunWriteError(f"disk full: {megabytes(room)} {bound}; to {doing} the bench needs at least "
+                                f"{megabytes(2 * size)}")
+
+    def _reserve_size(self) -> int:
+        """Room for the last writes: two chunks of every series (the samples
+        buffered when the run stops may straddle a chunk boundary), and metadata."""
+        table = TABLE_CHUNK_ROWS * (8 + len(self.axis_names) * (8 + 8 + 2))
+        imu = IMU_CHUNK_ROWS * sum(np.dtype(dtype).itemsize * math.prod(shape) for shape, dtype, _ in IMU_COLUMNS.values())
+        return 2 * (table + len(self.imu_rates) * imu) + 4 * METADATA_ROOM
 
     @classmethod
     def resume(cls, path: str | Path, plan: Plan, first_step: int, software_version: str) -> "RunWriter":
@@ -242,30 +313,81 @@ class RunWriter:
         ``/interrupted/NNNN-K`` (K the attempt), never deleted."""
         self = cls.__new__(cls)
         self.path = Path(path)
-        self.axis_names = plan.station.table.axis_names
-        self.imu_rates = {imu.name: imu.sample_rate_hz for imu in plan.station.imus}
+        self._devices(plan)
         try:
             self.file = f = h5py.File(self.path, "r+")
         except OSError as exc:
             if "lock" in str(exc).lower():
                 raise RunFileError(f"{path}: open for writing by another process (is the run still going?)") from None
             raise RunFileError(f"{path}: cannot be opened for writing ({exc})") from None
+        try:
+            self._make_reserve("resume the run")
+        except BaseException:
+            f.close()
+            raise
         self.first_step = self.completed = first_step
         for key in sorted(f["steps"]):
             if int(key) >= first_step:
                 attic = f.require_group("interrupted")
                 f.move(f"steps/{key}", f"interrupted/{key}-{sum(k.startswith(key) for k in attic)}")
+        # the link counters so far: the new session's devices count from zero, the file's counters go on
+        self._link_before = {"table": _link_counters(f["table"])} | {name: _link_counters(g) for name, g in f["imus"].items()}
         resumes = json.loads(f.attrs.get("resumes", "[]"))
         resumes.append({"utc": utc_now(), "from_step": first_step, "software_version": software_version,
                         "previous_status": str(f.attrs["status"]), "previous_reason": str(f.attrs["abort_reason"])})
         f.attrs.update(status="running", abort_reason="", ended_utc="", steps_completed=first_step, resumes=json.dumps(resumes))
-        f.flush()
+        self.store()
         return self
 
-    def start(self) -> None:
+    # -- writing, guarded ------------------------------------------------------------------------
+    def store(self, action=None, growth: int = 0, what: str = "", sync: bool = False) -> None:
+        """Run ``action`` (writes to the file), then flush (and ``fsync``).
+        ``growth``: the bytes ``action`` adds, checked against the room left
+        first. Raises :class:`RunWriteError` at the first write that fails or
+        would not fit; after that, writes go on in the reserve's room and
+        failures only mark the file ``broken``."""
+        if self.broken:
+            return
+        if self.failure is None and growth:
+            room, bound = available_bytes(self.path, keep=self.reserve.size)
+            if room < growth + METADATA_ROOM:
+                raise self._failed(f"disk full: {megabytes(room)} {bound}; {what} need {megabytes(growth + METADATA_ROOM)}")
+
+        def attempt() -> None:
+            if action is not None:
+                action()
+            self.file.flush()
+            if sync:
+                os.fsync(self.file.id.get_vfd_handle())
+
+        try:
+            attempt()
+        except (OSError, RuntimeError) as exc:  # h5py reports failed writes as RuntimeError
+            first = self.failure is None
+            failure = self._failed(write_problem(self.path, exc))
+            try:
+                attempt()  # HDF5 recovers from a failed flush when a retry finds room
+            except (OSError, RuntimeError) as again:
+                self.broken = True
+                log.error("the run file cannot be completed: %s", write_problem(self.path, again))
+            if first:
+                raise failure from None
+
+    def _failed(self, message: str) -> RunWriteError:
+        """Note the first failure and let the reserve go, for the last writes."""
+        if self.failure is None:
+            self.failure = RunWriteError(message)
+        self.reserve.release()
+        return self.failure
+
+    def start(self, clock_now: float = 0.0) -> None:
+        """The sequencer starts, at bench time ``clock_now`` (s). ``started_utc``
+        is the UTC time of bench time 0, so that a resumed hardware run's clock
+        can go on counting from it, gap between sessions included."""
         if not self.first_step:
-            self.file.attrs["started_utc"] = utc_now()
-        self.file.flush()
+            zero = datetime.now(timezone.utc) - timedelta(seconds=clock_now)
+            self.file.attrs["started_utc"] = zero.isoformat(timespec="milliseconds").replace("+00:00", "Z")
+        self.store()
 
     def begin_step(self, step: PlanStep, mounts: dict[str, np.ndarray]) -> StepWriter | DiscardedStep:
         """Start a step; ``mounts`` are each IMU's body-to-platform matrix during it."""
@@ -275,17 +397,20 @@ class RunWriter:
         return StepWriter(self, step, mounts)
 
     def set_link_statistics(self, statistics: dict[str, dict[str, int]]) -> None:
-        """Cumulative link counters (CRC errors, drops, ...) as ``link_*``
-        attributes of ``/table`` and ``/imus/NAME``."""
+        """Link counters (CRC errors, drops, ...) of this session's devices, stored
+        cumulative over the run's sessions as ``link_*`` attributes of ``/table``
+        and ``/imus/NAME``."""
+        if self.broken:
+            return
         for device, counters in statistics.items():
             group = self.file["table"] if device == "table" else self.file["imus"][device]
-            group.attrs.update({f"link_{k}": int(v) for k, v in counters.items()})
+            before = self._link_before.get(device, {})
+            group.attrs.update({f"link_{k}": int(v) + before.get(k, 0) for k, v in counters.items()})
 
     def durable(self) -> None:
         """Flush HDF5's buffers and have the OS put them on disk: what a step
         end promises must survive a power cut, not only a killed process."""
-        self.file.flush()
-        os.fsync(self.file.id.get_vfd_handle())
+        self.store(sync=True)
 
     def step_completed(self) -> None:
         if self._current < self.first_step:
@@ -294,12 +419,25 @@ class RunWriter:
         self.file.attrs["steps_completed"] = self.completed
         self.durable()
 
-    def finish(self, status: str, reason: str = "") -> None:
+    def finish(self, status: str, reason: str = "", **attrs) -> None:
+        """Mark the run ``status`` (with ``attrs``), put it on disk and close it.
+        Never raises for a failed write: a file that cannot be completed is left
+        ``broken``, open (closing it would crash HDF5) and as it is on disk."""
         if status not in STATUSES:
             raise ValueError(status)
-        self.file.attrs.update(status=status, abort_reason=reason, ended_utc=utc_now())
-        self.durable()
-        self.file.close()
+        if not self.broken:
+            self.file.attrs.update(status=status, abort_reason=reason, ended_utc=utc_now(), **attrs)
+            try:
+                self.durable()
+            except RunWriteError:
+                pass  # retried in the reserve's room; self.broken says whether that held
+        if not self.broken:
+            self.file.close()
+        self.reserve.release()
+
+
+def _link_counters(group: h5py.Group) -> dict[str, int]:
+    return {k[len("link_"):]: int(v) for k, v in group.attrs.items() if k.startswith("link_")}
 
 
 def plan_entry(step: PlanStep, axis_names: tuple[str, ...]) -> dict:
@@ -354,25 +492,79 @@ class RunInfo:
         return "interrupted" if self.status == "running" else self.status
 
 
+# what every run file this software wrote holds; a file without it is refused with its name
+_REQUIRED_ATTRS = (
+    "run_id", "status", "mode", "created_utc", "started_utc", "ended_utc", "software_version", "procedure_name",
+    "procedure_path", "procedure_sha256", "station_name", "station_path", "station_sha256", "operator", "seed",
+    "abort_reason", "steps_planned", "steps_completed", "dut_serials",
+)
+_REQUIRED_GROUPS = ("source", "site", "table", "imus", "steps")
+
+
+def _check_layout(f: h5py.File, path: Path) -> None:
+    try:
+        version = int(f.attrs.get("format_version", -1))
+    except (TypeError, ValueError):
+        raise RunFileError(f"{path}: format_version is {f.attrs.get('format_version')!r}, expected a whole number") from None
+    if version > FORMAT_VERSION:
+        raise RunFileError(f"{path}: run-file format version {version} is newer than this software reads ({FORMAT_VERSION}); upgrade bench")
+    if version < 1:
+        raise RunFileError(f"{path}: format_version is {version}, expected 1 to {FORMAT_VERSION}")
+    missing = [k for k in _REQUIRED_ATTRS if k not in f.attrs] + [f"/{g}" for g in _REQUIRED_GROUPS if not isinstance(f.get(g), h5py.Group)]
+    if missing:
+        raise RunFileError(f"{path}: not a complete run file: it lacks {', '.join(missing)}")
+    status = _plain(f.attrs["status"])
+    if status not in STATUSES:
+        raise RunFileError(f"{path}: status is {status!r}, expected one of {', '.join(STATUSES)}")
+    dut_serials(f.attrs["dut_serials"], path)
+
+
+def dut_serials(text, path: str | Path) -> dict[str, str]:
+    """The run's {imu: DUT serial}, checked: a JSON object of strings."""
+    try:
+        value = json.loads(_plain(text))
+    except (TypeError, ValueError):
+        raise RunFileError(f"{path}: attribute dut_serials is not valid JSON") from None
+    if not isinstance(value, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in value.items()):
+        raise RunFileError(f"{path}: attribute dut_serials must map IMU names to serial strings")
+    return value
+
+
 def open_run(path: str | Path) -> h5py.File:
     """Open a run file for reading, checking that it is one this software reads."""
     path = Path(path)
     if not path.exists():
         raise RunFileError(f"{path}: no such file")
+    if path.is_dir():
+        raise RunFileError(f"{path}: is a folder, not a run file")
     try:
         # no lock: a run in progress holds the file's write lock, and must stay listable
         f = h5py.File(path, "r", locking=False)
     except OSError as exc:
         raise RunFileError(f"{path}: not a readable HDF5 file ({exc})") from None
-    fmt = f.attrs.get("format")
-    if fmt != FORMAT:
+    try:
+        fmt = _plain(f.attrs.get("format"))
+        if fmt != FORMAT:
+            raise RunFileError(f"{path}: not a bench run file (format attribute is {fmt!r}, expected {FORMAT!r})")
+        _check_layout(f, path)
+    except BaseException:
         f.close()
-        raise RunFileError(f"{path}: not a bench run file (format attribute is {fmt!r}, expected {FORMAT!r})")
-    version = int(f.attrs.get("format_version", -1))
-    if version > FORMAT_VERSION:
-        f.close()
-        raise RunFileError(f"{path}: run-file format version {version} is newer than this software reads ({FORMAT_VERSION}); upgrade bench")
+        raise
     return f
+
+
+def is_being_written(path: str | Path) -> bool:
+    """True while another process holds the run file open for writing (a live
+    run); False for a file nobody writes, even if it says ``running``."""
+    try:
+        h5py.File(path, "r", locking=False).close()
+    except OSError:
+        return False  # not a readable file at all: broken, not busy
+    try:
+        h5py.File(path, "r", locking=True).close()
+    except OSError as exc:
+        return "lock" in str(exc).lower()
+    return False
 
 
 def read_run_info(path: str | Path) -> RunInfo:
@@ -382,11 +574,14 @@ def read_run_info(path: str | Path) -> RunInfo:
         for key in sorted(f["steps"]):
             g = f["steps"][key]
             a = g.attrs
-            samples = {name: int(g["imu"][name]["time"].shape[0]) for name in g.get("imu", {})}
-            steps.append(StepInfo(
-                int(a["index"]), str(a["kind"]), str(a["name"]), str(a["status"]), float(a["t_start"]), float(a["t_end"]),
-                float(a["record_start"]), float(a["record_end"]), samples, json.loads(a["command"]),
-            ))
+            try:
+                samples = {name: int(g["imu"][name]["time"].shape[0]) for name in g.get("imu", {})}
+                steps.append(StepInfo(
+                    int(a["index"]), str(_plain(a["kind"])), str(_plain(a["name"])), str(_plain(a["status"])), float(a["t_start"]),
+                    float(a["t_end"]), float(a["record_start"]), float(a["record_end"]), samples, json.loads(_plain(a["command"])),
+                ))
+            except (KeyError, TypeError, ValueError) as exc:
+                raise RunFileError(f"{path}: step {key} is malformed ({type(exc).__name__}: {exc})") from None
         imus = {name: {k: _plain(v) for k, v in g.attrs.items()} for name, g in f["imus"].items()}
     return RunInfo(str(path), attrs, tuple(steps), imus)
 
@@ -425,17 +620,49 @@ def _plain(value):
         return value.tolist()
     if isinstance(value, np.generic):
         return value.item()
+    if isinstance(value, bytes):
+        return value.decode("utf-8", "replace")
     return value
 
 
+ANALYSIS_FORMAT, ANALYSIS_VERSION = "bench-analysis", 1
+
+
+def analysis_path(path: str | Path) -> Path:
+    """Where a run's analyses are stored: ``RUN/analysis.h5`` beside ``RUN.h5``.
+
+    A finished run file is never written again (its SHA-256 in a record must
+    stay true, and a failed write must not harm the raw data): analyses go
+    to this separate file, which is replaced whole and atomically."""
+    path = Path(path)
+    return path.with_suffix("") / "analysis.h5"
+
+
+def _analysis_image(path: Path, run_id: str, update) -> bytes:
+    """The analysis store's bytes after ``update(h5py.File)``: built in memory,
+    so a full disk can only fail the final (atomic) write, never HDF5's."""
+    store = analysis_path(path)
+    buffer = io.BytesIO(store.read_bytes() if store.exists() else b"")
+    with h5py.File(buffer, "a" if buffer.getbuffer().nbytes else "w") as f:
+        if f.attrs.get("run_id", run_id) != run_id:
+            raise RunFileError(f"{store}: holds the analyses of run {_plain(f.attrs['run_id'])}, not of {run_id}")
+        f.attrs.update(format=ANALYSIS_FORMAT, format_version=ANALYSIS_VERSION, run_id=run_id)
+        update(f)
+    return buffer.getvalue()
+
+
 def write_analysis(path: str | Path, name: str, imu: str, attrs: dict, tables: dict[str, np.ndarray]) -> None:
-    """Store an analysis result under ``/analysis/NAME/IMU``, replacing an
-    earlier one of the same name; raw data and run metadata are not touched."""
+    """Store an analysis result under ``NAME/IMU`` in the run's analysis store
+    (:func:`analysis_path`), replacing an earlier one of the same name. The
+    run file is only read; on any failure the store keeps its old content."""
+    path = Path(path)
     with open_run(path) as f:
-        if f.attrs["status"] == "running":
-            raise RunFileError(f"{path}: the run is still being written (or was interrupted); it cannot be analysed yet")
-    with h5py.File(path, "a") as f:
-        group = f.require_group("analysis").require_group(name)
+        if f.attrs["status"] != "complete":
+            raise RunFileError(f"{path}: the run is {_plain(f.attrs['status'])}, not complete; it cannot be analysed")
+        run_id = str(_plain(f.attrs["run_id"]))
+
+    def update(store: h5py.File) -> None:
+        group = store.require_group(name)
         if imu in group:
             del group[imu]
         g = group.create_group(imu)
@@ -444,27 +671,55 @@ def write_analysis(path: str | Path, name: str, imu: str, attrs: dict, tables: d
             value = np.asarray(value)
             g.create_dataset(key, data=value.astype(_STR) if value.dtype.kind == "U" else value)
 
+    write_bytes_atomic(analysis_path(path), _analysis_image(path, run_id, update))
+
+
+def _analysis_group(path: str | Path, name: str):
+    """Context-managed ``(file, group)`` of analysis ``name``: from the analysis
+    store, else from ``/analysis`` inside the run file (older versions wrote
+    there); ``(None, None)`` when there is none."""
+    store = analysis_path(path)
+    if store.exists():
+        try:
+            f = h5py.File(store, "r", locking=False)
+        except OSError as exc:
+            raise RunFileError(f"{store}: the analysis store cannot be read ({exc})") from None
+        if name in f:
+            return f, f[name]
+        f.close()
+    f = open_run(path)
+    if "analysis" in f and name in f["analysis"]:
+        return f, f["analysis"][name]
+    f.close()
+    return None, None
+
 
 def read_analysis(path: str | Path, name: str) -> dict[str, dict]:
-    """{imu: {attribute: value}} of ``/analysis/NAME`` ({} when absent)."""
-    with open_run(path) as f:
-        group = f.get("analysis", {}).get(name) if "analysis" in f else None
-        if group is None:
-            return {}
+    """{imu: {attribute: value}} of analysis ``name`` ({} when absent)."""
+    f, group = _analysis_group(path, name)
+    if f is None:
+        return {}
+    with f:
         return {imu: {k: _plain(v) for k, v in g.attrs.items()} for imu, g in group.items()}
 
 
 def read_analysis_tables(path: str | Path, name: str, imu: str) -> dict[str, np.ndarray]:
-    with open_run(path) as f:
-        if "analysis" not in f or name not in f["analysis"] or imu not in f["analysis"][name]:
-            return {}
-        return {k: ds[()] for k, ds in f["analysis"][name][imu].items()}
+    f, group = _analysis_group(path, name)
+    if f is None:
+        return {}
+    with f:
+        return {k: ds[()] for k, ds in group[imu].items()} if imu in group else {}
 
 
-def mark_failed(path: str | Path, reason: str) -> None:
-    """Mark a finished run ``failed`` (its acceptance record could not be stored)."""
-    with h5py.File(path, "a") as f:
-        f.attrs.update(status="failed", abort_reason=reason)
+def analysis_digest(path: str | Path) -> str:
+    """SHA-256 over every stored analysis result document (name, IMU, JSON
+    text, sorted): what an acceptance record relies on besides the run file."""
+    h = hashlib.sha256()
+    for name, key in (("calibration", "calibration_json"), ("noise", "noise_json")):
+        for imu, attrs in sorted(read_analysis(path, name).items()):
+            h.update(f"{name}/{imu}\n".encode())
+            h.update(str(attrs.get(key, "")).encode())
+    return h.hexdigest()
 
 
 def file_sha256(path: str | Path) -> str:

@@ -1,12 +1,22 @@
-"""Acceptance records: every measurement of every DUT against its limits.
+"""Acceptance: every measurement of every DUT against its limits, under a decision rule.
 
-The record (``report.json``) is the production line's sign-off: per DUT each
-limited measurement with value, sigma, unit, limits, outcome (pass / marginal
-/ fail / not measured) and margin, the DUT's outcome, and the batch outcome;
-identity and traceability (serials, operator, station, software version,
-SHA-256 of the procedure, station and limits texts and of the run file, UTC
-times). It is written atomically; :func:`write_record` raising means nothing
-was stored and nothing may be shown as passed.
+Per measurement the outcome is ``pass``, ``fail``, ``conditional`` (guarded
+rule: the value's uncertainty band straddles a limit) or ``not measured``
+(with the reason, and which analysis would measure it); a pass may also be
+*marginal*. Per DUT and for the batch (docs/acceptance.md):
+
+- ``aborted``: the operator stopped the run (Ctrl-C, a signal, a cancelled prompt);
+- ``incomplete``: the run ended without completing for any other reason, an
+  analysis the procedure declares left no result, a required measurement is
+  missing, or nothing at all was measured;
+- ``fail``: a measurement fails (this wins over incomplete: what was measured failed);
+- ``conditional``: nothing fails or is missing, but a value's band straddles a limit;
+- ``pass``: every measurement that counts was measured and passes;
+- ``not evaluated``: no limits were given (a lab run).
+
+Only ``pass`` and ``not evaluated`` leave the command's exit code 0.
+:func:`evaluate` is pure given the run's stored analyses; storing and
+verifying records is :mod:`reports.records`.
 """
 
 from __future__ import annotations
@@ -17,14 +27,22 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from bench import __version__
-from bench.runstore import file_sha256, read_analysis, read_run_info, utc_now
-from reports.calibration_file import write_json_atomic
-from reports.limits import Limits
+from bench.runstore import analysis_digest, file_sha256, read_analysis, read_run_info, read_sources, utc_now
+from reports.limits import CALIBRATION, NOISE, TUR_WARNING, Limit, Limits
 
-FORMAT, VERSION = "bench-acceptance", 1
+FORMAT, VERSION = "bench-acceptance", 2
+ANALYSES = (CALIBRATION, NOISE)
+SEVERITY = ("fail", "aborted", "incomplete", "conditional", "not evaluated", "pass")  # the batch takes the first found
+EXIT_ZERO = ("pass", "not evaluated")
 _AXES = "xyz"
+_MEASURED_BY = {
+    CALIBRATION: "a calibration procedure (static positions and rate plateaus, such as procedures/calibration.yaml)",
+    NOISE: "a long static recording with a noise analysis (such as procedures/static.yaml)",
+}
+_ANALYSE_WITH = {CALIBRATION: "bench analyze RUN.h5", NOISE: "bench noise RUN.h5"}
 _CHANNEL_TERMS = {
     "noise_density": ("noise_density_si", "random_walk_sigma", math.sqrt(2.0)),
     "angle_random_walk": ("random_walk", "random_walk_sigma", 1.0),
@@ -37,7 +55,11 @@ _CHANNEL_TERMS = {
 
 @dataclass(frozen=True)
 class Measurement:
-    """One limited quantity, in the limit's display unit."""
+    """One limited quantity, in the limit's display unit. ``sigma`` is the
+    standard uncertainty u, ``guard_band`` the w used, ``tur`` the test
+    uncertainty ratio (half-tolerance / k u); ``note`` says why a value is
+    not measured or conditional; ``counts`` whether a missing value keeps
+    the DUT from passing."""
 
     name: str
     value: float | None
@@ -50,6 +72,13 @@ class Measurement:
     tolerance: float | None
     outcome: str
     margin: float | None
+    guard_band: float | None
+    marginal: bool
+    tur: float | None
+    tur_low: bool
+    counts: bool
+    note: str
+    analysis: str
     limits_source: str
 
 
@@ -57,27 +86,42 @@ class Measurement:
 class DutAcceptance:
     imu: str
     serial: str
+    model: str
     outcome: str
+    reasons: tuple[str, ...]
     measurements: tuple[Measurement, ...]
+
+    def counts(self) -> dict[str, int]:
+        out = {o: sum(m.outcome == o for m in self.measurements) for o in ("pass", "conditional", "fail", "not measured")}
+        out["marginal"] = sum(m.marginal for m in self.measurements)
+        return out
 
 
 @dataclass(frozen=True)
 class AcceptanceRecord:
     format: str
     version: int
+    record_id: str
+    previous_record_id: str | None
     outcome: str
+    decision_rule: dict
     run_id: str
     run_status: str
+    run_reason: str
     run_file: str
     run_file_sha256: str
+    analyses: tuple[str, ...]
+    analyses_sha256: str
     operator: str
     station_name: str
     station_sha256: str
     procedure_name: str
     procedure_sha256: str
     limits_name: str
+    limits_model: str
     limits_path: str
     limits_sha256: str
+    limits_text: str
     software_version: str
     run_started_utc: str
     run_ended_utc: str
@@ -88,85 +132,184 @@ class AcceptanceRecord:
         return asdict(self)
 
 
-def measurements_of_run(path) -> dict[str, dict[str, tuple[float, float | None]]]:
-    """{imu: {measurement name: (value SI, sigma SI or None)}} from the run's stored analyses."""
-    out: dict[str, dict] = {}
-    for imu, attrs in read_analysis(path, "calibration").items():
-        doc = json.loads(attrs["calibration_json"])
-        m = out.setdefault(imu, {})
-        for triad, key in (("accel", "accelerometer"), ("gyro", "gyroscope")):
-            t = doc[key]
-            k, ks = np.array(t["matrix"]), None if t["matrix_sigma"] is None else np.array(t["matrix_sigma"])
+def _at(matrix, i: int, j: int | None = None):
+    """Element of a (possibly null, possibly null-holding) nested list, as float or None."""
+    if matrix is None:
+        return None
+    x = matrix[i] if j is None else (matrix[i][j] if matrix[i] is not None else None)
+    return None if x is None or not math.isfinite(float(x)) else float(x)
+
+
+def _not_estimated(doc: dict) -> dict[str, str]:
+    """{parameter name: reason} of what a calibration document says it did not estimate."""
+    found = doc.get("not_estimated") or {}
+    if isinstance(found, dict):
+        return {str(k): str(v) for k, v in found.items()}
+    return {str(e.get("parameter")): str(e.get("reason", "")) for e in found if isinstance(e, dict)}
+
+
+def _calibration_values(doc: dict, attrs: dict) -> dict[str, tuple[float | None, float | None, str]]:
+    """{measurement: (value SI, sigma SI, note)} of one calibration; a value is
+    None when the calibration did not determine it (the note says why)."""
+    out: dict[str, tuple] = {}
+    reasons = _not_estimated(doc)
+    for triad, key in (("accel", "accelerometer"), ("gyro", "gyroscope")):
+        t = doc[key]
+        k, ks = t.get("matrix"), t.get("matrix_sigma")
+        assumed = f"not estimated: the {key}'s matrix keeps its assumed value" + \
+                  (" (no rate plateaus)" if triad == "gyro" else "")
+
+        def put(name, value, sigma):
+            if value is None or sigma is None:
+                out[name] = (None, None, reasons.get(name) or assumed)
+                out[f"{name.rsplit('.', 1)[0]}_sigma.{name.rsplit('.', 1)[1]}"] = out[name]
+            else:
+                out[name] = (value, sigma, "")
+                out[f"{name.rsplit('.', 1)[0]}_sigma.{name.rsplit('.', 1)[1]}"] = (sigma, None, "")
+
+        for i, ax in enumerate(_AXES):
+            put(f"{triad}.bias.{ax}", _at(t.get("bias"), i), _at(t.get("bias_sigma"), i))
+            residual = attrs.get(f"{triad}_residual_after")
+            if residual is not None:
+                out[f"{triad}.residual.{ax}"] = (float(np.asarray(residual)[i]), None, "")
+            diag = _at(k, i, i)
+            put(f"{triad}.scale_factor.{ax}", None if diag is None else diag - 1.0, _at(ks, i, i))
+            for j, bx in enumerate(_AXES):
+                if i != j:
+                    put(f"{triad}.misalignment.{ax}{bx}", _at(k, i, j), _at(ks, i, j))
+        if triad == "gyro":
+            g, gs = t.get("g_sensitivity"), t.get("g_sensitivity_sigma")
             for i, ax in enumerate(_AXES):
-                m[f"{triad}.bias.{ax}"] = (t["bias"][i], t["bias_sigma"][i])
-                m[f"{triad}.bias_sigma.{ax}"] = (t["bias_sigma"][i], None)
-                m[f"{triad}.residual.{ax}"] = (attrs[f"{triad}_residual_after"][i], None)
-                if ks is not None:
-                    m[f"{triad}.scale_factor.{ax}"] = (k[i, i] - 1.0, ks[i, i])
-                    m[f"{triad}.scale_factor_sigma.{ax}"] = (ks[i, i], None)
-                    for j, bx in enumerate(_AXES):
-                        if i != j:
-                            m[f"{triad}.misalignment.{ax}{bx}"] = (k[i, j], ks[i, j])
-                            m[f"{triad}.misalignment_sigma.{ax}{bx}"] = (ks[i, j], None)
-            if triad == "gyro" and t.get("g_sensitivity_sigma") is not None:
-                g, gs = np.array(t["g_sensitivity"]), np.array(t["g_sensitivity_sigma"])
-                for i, ax in enumerate(_AXES):
-                    m[f"gyro.g_sensitivity.{ax}"] = (g[i, i], gs[i, i])
-                    m[f"gyro.g_sensitivity_sigma.{ax}"] = (gs[i, i], None)
-    for imu, attrs in read_analysis(path, "noise").items():
-        doc = json.loads(attrs["noise_json"])
-        m = out.setdefault(imu, {})
-        for channel, c in doc["channels"].items():
-            triad, ax = channel.split("_")
-            terms = c["terms_si"]
-            for name, (field, sigma_field, factor) in _CHANNEL_TERMS.items():
-                value = c[field] if field in c else terms[field]
-                m[f"{triad}.{name}.{ax}"] = (value, terms[sigma_field] * factor if terms.get(sigma_field) else None)
+                put(f"gyro.g_sensitivity.{ax}", _at(g, i, i), _at(gs, i, i))
     return out
 
 
-def _combine(outcomes) -> str:
-    outcomes = list(outcomes)
-    if "fail" in outcomes:
-        return "fail"
-    return "marginal" if "marginal" in outcomes else "pass"
+def _noise_values(doc: dict) -> dict[str, tuple[float | None, float | None, str]]:
+    out: dict[str, tuple] = {}
+    for channel, c in doc["channels"].items():
+        triad, ax = channel.split("_")
+        terms = c["terms_si"]
+        for name, (field, sigma_field, factor) in _CHANNEL_TERMS.items():
+            value = c[field] if field in c else terms.get(field)
+            sigma = terms.get(sigma_field)
+            if value is None or not math.isfinite(float(value)):
+                out[f"{triad}.{name}.{ax}"] = (None, None, "not estimated by the noise analysis")
+            else:
+                out[f"{triad}.{name}.{ax}"] = (float(value), float(sigma) * factor if sigma else None, "")
+    return out
 
 
-def evaluate(path, limits: Limits, operator: str | None = None) -> AcceptanceRecord:
-    """Evaluate a stored run's analyses against ``limits``. A run that did not
-    complete is ``aborted`` whatever was measured."""
+def measurements_of_run(path) -> dict[str, dict[str, tuple[float | None, float | None, str]]]:
+    """{imu: {measurement name: (value SI or None, sigma SI or None, note)}} from the run's stored analyses."""
+    out: dict[str, dict] = {}
+    for imu, attrs in read_analysis(path, CALIBRATION).items():
+        out.setdefault(imu, {}).update(_calibration_values(json.loads(attrs["calibration_json"]), attrs))
+    for imu, attrs in read_analysis(path, NOISE).items():
+        out.setdefault(imu, {}).update(_noise_values(json.loads(attrs["noise_json"])))
+    return out
+
+
+def declared_analyses(path) -> tuple[str, ...]:
+    """The analyses the run's procedure declares (its ``analyses:`` list)."""
+    try:
+        doc = yaml.safe_load(read_sources(path).procedure_files[0][1])
+        names = doc.get("analyses") or () if isinstance(doc, dict) else ()
+        return tuple(n for n in names if n in ANALYSES)
+    except (yaml.YAMLError, IndexError, TypeError, AttributeError):
+        return ()
+
+
+def stop_outcome(status: str, reason: str) -> str | None:
+    """``aborted`` if the operator stopped the run, ``incomplete`` if it ended
+    without completing for another reason, None for a complete run."""
+    if status == "complete":
+        return None
+    operator = reason.startswith(("interrupted by the operator", "stopped by signal", "OperatorCancelled", "the operator cancelled"))
+    return "aborted" if status == "aborted" and operator else "incomplete"
+
+
+def _missing_note(limit: Limit, stopped: str | None, expected: set[str], present: set[str]) -> str:
+    if stopped:
+        return "not measured: the run did not complete"
+    if limit.analysis not in expected:
+        return f"not measured: this procedure runs no {limit.analysis} analysis; {_MEASURED_BY[limit.analysis]} measures it"
+    if limit.analysis not in present:
+        return f"not measured: the {limit.analysis} analysis left no result ({_ANALYSE_WITH[limit.analysis]} says why)"
+    return f"not measured: the {limit.analysis} analysis has no value for it"
+
+
+def _row(limit: Limit, measured: tuple, limits: Limits, stopped, expected, present) -> Measurement:
+    value, sigma, note = measured
+    f = limit.unit_factor
+    shown = [None if x is None else x / f for x in (limit.low, limit.high, limit.nominal, limit.tolerance)]
+    if value is None:
+        counts = limit.required or (limit.analysis in expected and not stopped)
+        return Measurement(limit.name, None, None, limit.unit, limit.compare, *shown, "not measured", None, None, False, None,
+                           False, counts, note or _missing_note(limit, stopped, expected, present), limit.analysis, limit.where)
+    verdict = limit.evaluate(value, sigma, limits.rule)
+    tur = limit.tur(sigma, limits.rule.k)
+    return Measurement(limit.name, value / f, None if sigma is None else sigma / f, limit.unit, limit.compare, *shown,
+                       verdict.outcome, verdict.margin / f, verdict.guard / f, verdict.marginal, tur,
+                       tur is not None and tur < TUR_WARNING, True, verdict.detail, limit.analysis, limit.where)
+
+
+def _dut_outcome(rows: list[Measurement], limits: Limits, stopped: str | None, run_reason: str,
+                 expected: set[str], present: set[str]) -> tuple[str, tuple[str, ...]]:
+    """The DUT's outcome and the reasons it is not a plain pass."""
+    if stopped:
+        return stopped, (f"the run did not complete: {run_reason or 'it was interrupted'}",)
+    if not limits.limits:
+        return "not evaluated", ("no limits were given",)
+    def listed(names: list[str]) -> str:
+        return ", ".join(names[:8]) + (" ..." if len(names) > 8 else "")
+
+    reasons = []
+    failed = [r.name for r in rows if r.outcome == "fail"]
+    if failed:
+        reasons.append(f"{len(failed)} measurement(s) fail: {listed(failed)}")
+    lost = sorted(expected - present)
+    reasons += [f"the procedure's {name} analysis left no result" for name in lost]
+    missing = [r.name for r in rows if r.outcome == "not measured" and r.counts]
+    if missing:
+        reasons.append(f"{len(missing)} measurement(s) the limits ask for were not measured: {listed(missing)}")
+    nothing = all(r.outcome == "not measured" for r in rows)
+    if nothing:
+        reasons.append("nothing the limits ask for was measured")
+    conditional = [r.name for r in rows if r.outcome == "conditional"]
+    if conditional:
+        reasons.append(f"{len(conditional)} measurement(s) conditional (the guard band straddles a limit): {listed(conditional)}")
+    if failed:
+        return "fail", tuple(reasons)
+    if lost or missing or nothing:
+        return "incomplete", tuple(reasons)
+    return ("conditional" if conditional else "pass"), tuple(reasons)
+
+
+def worst(outcomes) -> str:
+    outcomes = set(outcomes)
+    return next((o for o in SEVERITY if o in outcomes), "not evaluated")
+
+
+def evaluate(path, limits: Limits, operator: str | None = None, record_id: str = "", previous_record_id: str | None = None,
+             ) -> AcceptanceRecord:
+    """Evaluate a stored run's analyses against ``limits`` under their decision rule."""
     info = read_run_info(path)
     a = info.attrs
-    measured = measurements_of_run(path) if info.status == "complete" else {}
-    serials = json.loads(a["dut_serials"])
+    stopped = stop_outcome(info.status, str(a["abort_reason"]))
+    measured = measurements_of_run(path) if not stopped else {}
+    present = {name for name in ANALYSES if read_analysis(path, name)} if not stopped else set()
+    expected = set(declared_analyses(path)) | present
     duts = []
-    for imu, serial in serials.items():
+    for imu, serial in json.loads(a["dut_serials"]).items():
         values = measured.get(imu, {})
-        rows = []
-        for limit in limits.limits:
-            value, sigma = values.get(limit.name, (None, None))
-            outcome, margin = limit.evaluate(value)
-            shown = [None if x is None else x / limit.unit_factor
-                     for x in (value, sigma, limit.low, limit.high, limit.nominal, limit.tolerance, margin)]
-            rows.append(Measurement(limit.name, *shown[:2], limit.unit, limit.compare, *shown[2:6], outcome, shown[6],
-                                    limit.where))
-        if info.status != "complete":
-            outcome = "aborted"
-        else:
-            outcome = _combine(r.outcome for r in rows) if rows else "not evaluated"
-        duts.append(DutAcceptance(imu, serial, outcome, tuple(rows)))
-    if info.status != "complete":
-        batch = "aborted"
-    else:
-        batch = _combine(d.outcome for d in duts) if limits.limits else "not evaluated"
+        rows = [_row(limit, values.get(limit.name, (None, None, "")), limits, stopped, expected, present) for limit in limits.limits]
+        outcome, reasons = _dut_outcome(rows, limits, stopped, str(a["abort_reason"]), expected, present)
+        duts.append(DutAcceptance(imu, serial, str(info.imus.get(imu, {}).get("model", "")), outcome, reasons, tuple(rows)))
+    batch = worst(d.outcome for d in duts)
     return AcceptanceRecord(
-        FORMAT, VERSION, batch, a["run_id"], info.shown_status, str(path), file_sha256(path),
+        FORMAT, VERSION, record_id, previous_record_id, batch, limits.rule.to_json(), a["run_id"], info.shown_status,
+        str(a["abort_reason"]), str(Path(path).resolve()), file_sha256(path), tuple(sorted(present)), analysis_digest(path),
         operator if operator is not None else a["operator"], a["station_name"], a["station_sha256"], a["procedure_name"],
-        a["procedure_sha256"], limits.name, limits.path, limits.sha256, __version__, a["started_utc"], a["ended_utc"],
-        utc_now(), tuple(duts),
+        a["procedure_sha256"], limits.name, limits.model, limits.path, limits.sha256, limits.text, __version__,
+        a["started_utc"], a["ended_utc"], utc_now(), tuple(duts),
     )
-
-
-def write_record(record: AcceptanceRecord, path: str | Path) -> Path:
-    """Store the record atomically (write, fsync, rename); raises if it could not be stored."""
-    return write_json_atomic(path, record.to_json())

@@ -17,6 +17,10 @@ _COLORS = ("tab:red", "tab:green", "tab:blue")
 _TRIADS = {"accel": ("accelerometer", 1e3 / _G0, "mg"), "gyro": ("gyroscope", 1 / _D, "deg/s")}
 
 
+# legends stand beside the axes, never on the data (the saved figure grows to hold them)
+OUTSIDE = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "borderaxespad": 0.0}
+
+
 def _png(fig) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
@@ -41,7 +45,7 @@ def step_errors(steps: dict, omega: np.ndarray, force: np.ndarray) -> bytes:
             ax.axvspan(idx[dynamic][0] - 0.5, idx[dynamic][-1] + 0.5, color="0.93", zorder=0)
         ax.set_ylabel(f"|{name} error| ({unit})")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(ncol=6, fontsize=7, loc="upper right")
+        ax.legend(fontsize=7, **OUTSIDE)
     axes[1].set_xlabel("step (static positions, then rate plateaus shaded)")
     fig.suptitle("Step means against the reference: raw and compensated")
     return _png(fig)
@@ -59,7 +63,7 @@ def residual_bars(residuals: dict) -> bytes:
         ax.set_yscale("log")
         ax.set_xticks(x, ["x", "y", "z"])
         ax.set_title(f"{name} RMS error over steps ({unit})", fontsize=10)
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=8, **OUTSIDE)
         ax.grid(True, axis="y", which="both", alpha=0.3)
     return _png(fig)
 
@@ -91,7 +95,7 @@ def allan(tables: dict, channels: dict, triad: str) -> bytes:
     ax.set_ylabel(f"Allan deviation ({unit})")
     ax.set_title(f"{name}: overlapping Allan deviation, fitted noise terms (x components dashed)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=7, **OUTSIDE)
     return _png(fig)
 
 
@@ -126,7 +130,7 @@ def kalman(tables: dict, triad: str) -> bytes:
         ax.plot(t, est, color=_COLORS[i], lw=0.7, label="estimate")
         ax.set_ylabel(f"{'xyz'[i]} ({unit})")
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7, loc="upper right")
+        ax.legend(fontsize=7, **OUTSIDE)
     axes[-1].set_xlabel("time in the record (s)")
     fig.suptitle(f"{name}: Kalman estimate of the Gauss-Markov bias instability")
     return _png(fig)

@@ -1,27 +1,37 @@
-"""``bench report``: one self-contained HTML file per run, plus ``report.json``.
+"""``bench report``: one self-contained HTML certificate per acceptance record.
 
 Plots are PNGs embedded as data URIs, so the file reads offline and prints;
-the HTML comes from a Jinja2 template (``reports/templates/report.html.j2``).
+the HTML comes from a Jinja2 template (``reports/templates/report.html.j2``)
+with autoescaping on for every value: serials, names and reasons are data,
+never markup. The calibration is shown in the same units as the pass/fail
+table (the limits file's where it names one), with the SI matrices for
+firmware alongside.
 """
 
 from __future__ import annotations
 
 import base64
 import json
-import os
-import tempfile
+import math
 from pathlib import Path
 
 import jinja2
 import numpy as np
+import yaml
 
 from analysis.error_model import compensate
-from bench.runstore import read_analysis, read_analysis_tables
+from bench import units as u
+from bench.files import write_text_atomic
+from bench.names import safe_filename
+from bench.runstore import RunReader, read_analysis, read_analysis_tables, read_sources
 from reports import figures
 from reports.acceptance import AcceptanceRecord
 from reports.calibration_file import c_header, model_from_document
 
-_D, _G0 = np.pi / 180.0, 9.80665
+_DEFAULT_UNITS = {  # group -> display unit when the limits name none
+    "accel.bias": "mg", "gyro.bias": "deg/h", "accel.scale_factor": "ppm", "gyro.scale_factor": "ppm",
+    "accel.misalignment": "mrad", "gyro.misalignment": "mrad", "gyro.g_sensitivity": "deg/h/g",
+}
 
 
 def _fmt(x) -> str:
@@ -37,11 +47,59 @@ def _image(png: bytes, alt: str) -> dict:
 
 
 def _matrix_text(name: str, m, factor: float = 1.0) -> str:
-    rows = ["  [" + ", ".join(f"{v * factor: .9f}" for v in row) + "]" for row in np.asarray(m)]
+    rows = ["  [" + ", ".join(f"{v * factor: .9f}" for v in row) + "]" for row in np.asarray(m, dtype=float)]
     return f"{name} =\n" + "\n".join(rows)
 
 
-def _calibration_section(path, imu: str, out_dir: Path, serial: str) -> dict:
+def _units(record: AcceptanceRecord) -> dict[str, tuple[str, float]]:
+    """group -> (unit, SI per unit): the limits' unit for the group, else the default."""
+    out = {g: (unit, u.parse_any(f"1 {unit}").value) for g, unit in _DEFAULT_UNITS.items()}
+    for d in record.duts:
+        for m in d.measurements:
+            group = m.name.rsplit(".", 1)[0]
+            if group in out and m.unit:
+                out[group] = (m.unit, u.parse_any(f"1 {m.unit}").value)
+    return out
+
+
+def _cell(value, sigma, factor: float, offset: float = 0.0) -> str:
+    if value is None or sigma is None:
+        return "not estimated"
+    return f"{(value - offset) / factor:.5g} ± {sigma / factor:.2g}"
+
+
+def _calibration_table(doc: dict, units: dict) -> list[dict]:
+    """Per triad, one row per sensor axis in the field's units: the bias, the
+    row of K (scale factor on the diagonal, misalignments off it) and, for the
+    gyroscope, the g-sensitivity; ``not estimated`` where the data did not determine it."""
+    out = []
+    for triad, key in (("accel", "accelerometer"), ("gyro", "gyroscope")):
+        t = doc[key]
+        k, ks = t["matrix"], t.get("matrix_sigma")
+        g, gs = t.get("g_sensitivity"), t.get("g_sensitivity_sigma")
+        bias_sigma = t.get("bias_sigma") or [None] * 3
+
+        def at(m, i, j):
+            return None if m is None or m[i] is None else m[i][j]
+
+        sf, mis = units[f"{triad}.scale_factor"], units[f"{triad}.misalignment"]
+        heads = [f"bias ({units[f'{triad}.bias'][0]})", "K: x", "K: y", "K: z"]
+        rows = []
+        for i, ax in enumerate("xyz"):
+            cells = [_cell(t["bias"][i], bias_sigma[i], units[f"{triad}.bias"][1])]
+            for j in range(3):
+                cells.append(_cell(at(k, i, j), at(ks, i, j), sf[1], offset=1.0) if i == j else _cell(at(k, i, j), at(ks, i, j), mis[1]))
+            if triad == "gyro":
+                cells.append(_cell(at(g, i, i), at(gs, i, i), units["gyro.g_sensitivity"][1]))
+            rows.append([ax, *cells])
+        if triad == "gyro":
+            heads.append(f"g-sensitivity ({units['gyro.g_sensitivity'][0]})")
+        out.append({"title": key.capitalize(), "heads": heads, "rows": rows,
+                    "note": f"K: scale factor on the diagonal in {sf[0]}, misalignments off it in {mis[0]}; ± one standard uncertainty"})
+    return out
+
+
+def _calibration_section(path, imu: str, serial: str, units: dict) -> dict:
     attrs = read_analysis(path, "calibration").get(imu)
     if not attrs:
         return {}
@@ -51,17 +109,18 @@ def _calibration_section(path, imu: str, out_dir: Path, serial: str) -> dict:
     model = model_from_document(doc)
     omega, force = compensate(model, tables["gyro"], tables["accel"])
     steps = {**tables, "kind": [k.decode() if isinstance(k, bytes) else str(k) for k in tables["kind"]]}
-    blocks = [
-        {"title": "Accelerometer", "text": _matrix_text("K_a", a["matrix"]) + "\n" + f"b_a = {np.round(np.asarray(a['bias']), 9).tolist()} m/s^2"},
-        {"title": "Gyroscope", "text": _matrix_text("K_g", g["matrix"]) + "\n" + f"b_g = {np.round(np.asarray(g['bias']), 12).tolist()} rad/s\n"
+    si = [
+        {"title": "Accelerometer (SI)", "text": _matrix_text("K_a", a["matrix"]) + "\n" + f"b_a = {np.round(np.asarray(a['bias']), 9).tolist()} m/s^2"},
+        {"title": "Gyroscope (SI)", "text": _matrix_text("K_g", g["matrix"]) + "\n" + f"b_g = {np.round(np.asarray(g['bias']), 12).tolist()} rad/s\n"
          + _matrix_text("G (rad/s per m/s^2)", model.g_sensitivity)},
     ]
-    header = out_dir / serial / "calibration.h"
-    header.parent.mkdir(parents=True, exist_ok=True)
-    header.write_text(c_header(doc))
+    folder = Path(path).with_suffix("") / safe_filename(serial)
+    header = folder / "calibration.h"
+    write_text_atomic(header, c_header(doc))
     return {
-        "calibration": blocks,
-        "calibration_path": str(out_dir / serial / "calibration.json"),
+        "calibration_table": _calibration_table(doc, units),
+        "calibration_si": si,
+        "calibration_path": str(folder / "calibration.json"),
         "header_path": str(header),
         "calibration_images": [_image(figures.step_errors(steps, omega, force), "step errors raw and compensated"),
                                _image(figures.residual_bars(attrs), "residuals before and after compensation")],
@@ -93,15 +152,60 @@ def _noise_section(path, imu: str) -> dict:
     return {"noise": tables_out, "noise_images": images}
 
 
-def write_report(path, record: AcceptanceRecord, out_dir: Path) -> Path:
-    """Render the HTML report for ``record`` (of the run at ``path``) into ``out_dir/report.html``."""
-    env = jinja2.Environment(loader=jinja2.PackageLoader("reports", "templates"), autoescape=jinja2.select_autoescape(["html"]))
-    sections = {d.imu: {**_calibration_section(path, d.imu, out_dir, d.serial), **_noise_section(path, d.imu)} for d in record.duts}
-    html = env.get_template("report.html.j2").render(record=record, sections=sections, fmt=_fmt)
-    target = out_dir / "report.html"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out_dir, prefix=".report.html.", suffix=".tmp")
-    with os.fdopen(fd, "w", encoding="utf-8") as f:
-        f.write(html)
-    os.replace(tmp, target)
-    return target
+def _conditions(path) -> dict:
+    """What the run file tells of the bench and the DUTs' conditions: the site,
+    the table model, each IMU's model and mean reported temperature (the only
+    ambient reading a run holds), and the station file's equipment list."""
+    with RunReader(path) as run:
+        site = run.group_attrs("site")
+        table_model = str(run.group_attrs("table").get("model", ""))
+        imus = {name: {k: run.group_attrs(f"imus/{name}").get(k, "") for k in ("model", "backend", "sample_rate_hz")}
+                for name in run.imu_names}
+        sums: dict[str, list[float]] = {}
+        for step in run.steps():
+            for imu in step.imus:
+                t = np.asarray(step.imu_column(imu, "temperature"), dtype=float)
+                t = t[np.isfinite(t)]
+                s = sums.setdefault(imu, [0.0, 0])
+                s[0], s[1] = s[0] + float(t.sum()), s[1] + len(t)
+    for imu, (total, n) in sums.items():
+        if n and imu in imus:
+            imus[imu]["temperature_degC"] = total / n
+    return {
+        "site": {"latitude_deg": math.degrees(float(site["latitude_rad"])), "height_m": float(site["height_m"]),
+                 "gravity_m_s2": float(site["gravity_m_s2"])},
+        "table_model": table_model, "imus": imus, "equipment": _equipment(read_sources(path).station_text),
+    }
+
+
+def _equipment(station_text: str) -> list[dict]:
+    """The station file's ``equipment`` list (role, description, calibration_due), if it has one."""
+    try:
+        doc = yaml.safe_load(station_text)
+    except yaml.YAMLError:
+        return []
+    items = doc.get("equipment") if isinstance(doc, dict) else None
+    if not isinstance(items, list):
+        return []
+    return [{"role": str(e.get("role", "equipment")), "description": " ".join(str(e[k]) for k in ("model", "serial") if e.get(k)),
+             "calibration_due": str(e.get("calibration_due", ""))} for e in items if isinstance(e, dict)]
+
+
+def render(path, record: AcceptanceRecord) -> str:
+    """The HTML certificate of ``record`` (of the run at ``path``)."""
+    env = jinja2.Environment(loader=jinja2.PackageLoader("reports", "templates"), autoescape=True,
+                             undefined=jinja2.StrictUndefined)
+    units = _units(record)
+    sections = {d.imu: {**_calibration_section(path, d.imu, d.serial, units), **_noise_section(path, d.imu)}
+                for d in record.duts}
+    return env.get_template("report.html.j2").render(record=record, sections=sections, fmt=_fmt,
+                                                     conditions=_conditions(path))
+
+
+def write_report(path, record: AcceptanceRecord, out_dir: Path, record_copy: Path | None = None) -> Path:
+    """Render the record's certificate to ``out_dir/report.html`` (the current
+    one) and, if given, to ``record_copy`` (kept with the record)."""
+    html = render(path, record)
+    if record_copy is not None:
+        write_text_atomic(record_copy, html)
+    return write_text_atomic(Path(out_dir) / "report.html", html)

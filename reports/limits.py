@@ -3,6 +3,7 @@
 ```yaml
 limits: tactical-mems          # name
 model: tactical MEMS           # the DUT model the limits are for
+decision_rule: {rule: guarded, k: 2}   # or: simple (default: guarded, k = 2, ISO 14253-1)
 parameters:
   accel.bias: {compare: GELE, low: -500 mg, high: 500 mg, marginal: 10 %}
   gyro.scale_factor.z: {compare: LE, high: 20000 ppm}
@@ -16,60 +17,129 @@ high), ``LE``, ``LT``, ``GE``, ``GT``, and ``EQT`` (|v - nominal| <=
 tolerance). ``marginal`` (a quantity in the parameter's unit, or a percentage
 of the limit span, of |limit| for one-sided limits) marks a passing value that
 close to a limit as marginal. ``required: true`` makes a limit that was not
-measured fail the DUT; otherwise it is reported as not measured. Values are
-compared in SI and shown in the unit the file uses. Errors name file, line
-and field, like procedure errors.
+measured leave the DUT incomplete even when the procedure does not run the
+analysis that measures it. Values are compared in SI and shown in the unit
+the file uses. Errors name file, line and field, like procedure errors.
+
+The decision rule (ILAC-G8:2019, ISO 14253-1) says how a value's standard
+uncertainty ``u`` enters: ``simple`` compares the value alone; ``guarded``
+(the default) puts a guard band ``w = k u`` inside every limit, so a value
+passes only when ``value ± w`` lies inside the limits, fails only when it
+lies wholly outside, and is otherwise *conditional*. See docs/acceptance.md.
 """
 
 from __future__ import annotations
 
 import hashlib
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
 from bench import units as u
+from bench.names import label_problem
 from bench.yamlfile import Node, load_file
 
 COMPARES = ("GELE", "GTLT", "LE", "LT", "GE", "GT", "EQT")
 _AXES = ("x", "y", "z")
 _MIS = ("xy", "xz", "yx", "yz", "zx", "zy")
 
-# group -> (dimension, members, display unit used when the file gives none)
-PARAMETERS: dict[str, tuple[u.Dim, tuple[str, ...]]] = {
-    "accel.bias": (u.ACCELERATION, _AXES),
-    "accel.bias_sigma": (u.ACCELERATION, _AXES),
-    "accel.scale_factor": (u.DIMENSIONLESS, _AXES),
-    "accel.scale_factor_sigma": (u.DIMENSIONLESS, _AXES),
-    "accel.misalignment": (u.ANGLE, _MIS),
-    "accel.misalignment_sigma": (u.ANGLE, _MIS),
-    "accel.residual": (u.ACCELERATION, _AXES),
-    "gyro.bias": (u.RATE, _AXES),
-    "gyro.bias_sigma": (u.RATE, _AXES),
-    "gyro.scale_factor": (u.DIMENSIONLESS, _AXES),
-    "gyro.scale_factor_sigma": (u.DIMENSIONLESS, _AXES),
-    "gyro.misalignment": (u.ANGLE, _MIS),
-    "gyro.misalignment_sigma": (u.ANGLE, _MIS),
-    "gyro.g_sensitivity": (u.G_SENSITIVITY, _AXES),
-    "gyro.g_sensitivity_sigma": (u.G_SENSITIVITY, _AXES),
-    "gyro.residual": (u.RATE, _AXES),
-    "gyro.noise_density": (u.GYRO_NOISE_DENSITY, _AXES),
-    "gyro.angle_random_walk": (u.GYRO_NOISE_DENSITY, _AXES),
-    "gyro.bias_instability": (u.RATE, _AXES),
-    "gyro.gauss_markov_sigma": (u.RATE, _AXES),
-    "gyro.gauss_markov_tau": (u.TIME, _AXES),
-    "accel.noise_density": (u.ACCEL_NOISE_DENSITY, _AXES),
-    "accel.velocity_random_walk": (u.ACCEL_NOISE_DENSITY, _AXES),
-    "accel.bias_instability": (u.ACCELERATION, _AXES),
-    "accel.gauss_markov_sigma": (u.ACCELERATION, _AXES),
-    "accel.gauss_markov_tau": (u.TIME, _AXES),
+RULES = ("simple", "guarded")
+DEFAULT_K = 2.0
+TUR_WARNING = 4.0  # a test uncertainty ratio below 4:1 is flagged
+CALIBRATION, NOISE = "calibration", "noise"
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """A group of measurements: their dimension, members, the analysis that
+    measures them and whether the quantity is non-negative by nature (a
+    sigma, a residual, a noise term), which gives a one-sided limit a
+    tolerance zone from 0."""
+
+    dim: u.Dim
+    members: tuple[str, ...]
+    analysis: str
+    nonnegative: bool = False
+
+
+def _cal(dim, members, nonnegative=False):
+    return Parameter(dim, members, CALIBRATION, nonnegative)
+
+
+def _noise(dim):
+    return Parameter(dim, _AXES, NOISE, True)
+
+
+PARAMETERS: dict[str, Parameter] = {
+    "accel.bias": _cal(u.ACCELERATION, _AXES),
+    "accel.bias_sigma": _cal(u.ACCELERATION, _AXES, True),
+    "accel.scale_factor": _cal(u.DIMENSIONLESS, _AXES),
+    "accel.scale_factor_sigma": _cal(u.DIMENSIONLESS, _AXES, True),
+    "accel.misalignment": _cal(u.ANGLE, _MIS),
+    "accel.misalignment_sigma": _cal(u.ANGLE, _MIS, True),
+    "accel.residual": _cal(u.ACCELERATION, _AXES, True),
+    "gyro.bias": _cal(u.RATE, _AXES),
+    "gyro.bias_sigma": _cal(u.RATE, _AXES, True),
+    "gyro.scale_factor": _cal(u.DIMENSIONLESS, _AXES),
+    "gyro.scale_factor_sigma": _cal(u.DIMENSIONLESS, _AXES, True),
+    "gyro.misalignment": _cal(u.ANGLE, _MIS),
+    "gyro.misalignment_sigma": _cal(u.ANGLE, _MIS, True),
+    "gyro.g_sensitivity": _cal(u.G_SENSITIVITY, _AXES),
+    "gyro.g_sensitivity_sigma": _cal(u.G_SENSITIVITY, _AXES, True),
+    "gyro.residual": _cal(u.RATE, _AXES, True),
+    "gyro.noise_density": _noise(u.GYRO_NOISE_DENSITY),
+    "gyro.angle_random_walk": _noise(u.GYRO_NOISE_DENSITY),
+    "gyro.bias_instability": _noise(u.RATE),
+    "gyro.gauss_markov_sigma": _noise(u.RATE),
+    "gyro.gauss_markov_tau": _noise(u.TIME),
+    "accel.noise_density": _noise(u.ACCEL_NOISE_DENSITY),
+    "accel.velocity_random_walk": _noise(u.ACCEL_NOISE_DENSITY),
+    "accel.bias_instability": _noise(u.ACCELERATION),
+    "accel.gauss_markov_sigma": _noise(u.ACCELERATION),
+    "accel.gauss_markov_tau": _noise(u.TIME),
 }
+
+
+@dataclass(frozen=True)
+class DecisionRule:
+    """How uncertainty enters a decision: ``simple`` or ``guarded`` with guard
+    band ``w = k u``; ``k`` is also the coverage factor of the expanded
+    uncertainty ``U = k u`` the record states (about 95 % for k = 2)."""
+
+    rule: str = "guarded"
+    k: float = DEFAULT_K
+
+    @property
+    def coverage(self) -> float:
+        """Coverage probability of ``U = k u`` for a normal distribution."""
+        return math.erf(self.k / math.sqrt(2.0))
+
+    def to_json(self) -> dict:
+        return {"rule": self.rule, "k": self.k, "coverage_probability": round(self.coverage, 4),
+                "guard_band": "w = k u" if self.rule == "guarded" else "none",
+                "standards": "ILAC-G8:2019, ISO 14253-1:2017"}
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """One comparison's result. ``outcome`` pass / conditional / fail;
+    ``margin`` the SI distance of the value to the nearest limit (positive
+    inside); ``guard`` the guard band w used, SI; ``detail`` says on which
+    side of the limit a conditional value lies."""
+
+    outcome: str
+    margin: float
+    guard: float
+    marginal: bool
+    detail: str = ""
 
 
 @dataclass(frozen=True)
 class Limit:
     """One measurement's limit, SI; ``unit`` and ``unit_factor`` (SI per unit)
-    for display. ``marginal`` is an absolute band in SI (0 for none)."""
+    for display. ``marginal`` is an absolute band in SI (0 for none);
+    ``analysis`` names the analysis that measures it."""
 
     name: str
     compare: str
@@ -82,26 +152,54 @@ class Limit:
     unit: str
     unit_factor: float
     where: str
+    analysis: str = CALIBRATION
+    nonnegative: bool = False
 
-    def evaluate(self, value: float | None) -> tuple[str, float | None]:
-        """(outcome, margin): outcome pass / marginal / fail / not measured;
-        margin the SI distance to the nearest limit, positive inside."""
-        if value is None:
-            return ("fail" if self.required else "not measured"), None
+    def margin(self, value: float) -> float:
+        """SI distance of ``value`` to the nearest limit, positive inside."""
         if self.compare == "EQT":
-            margin = self.tolerance - abs(value - self.nominal)
-            inside = margin >= 0
-        else:
-            margins, strict = [], self.compare in ("GTLT", "LT", "GT")
-            if self.low is not None:
-                margins.append(value - self.low)
-            if self.high is not None:
-                margins.append(self.high - value)
-            margin = min(margins)
-            inside = margin > 0 if strict else margin >= 0
-        if not inside:
-            return "fail", margin
-        return ("marginal" if margin < self.marginal else "pass"), margin
+            return self.tolerance - abs(value - self.nominal)
+        margins = []
+        if self.low is not None:
+            margins.append(value - self.low)
+        if self.high is not None:
+            margins.append(self.high - value)
+        return min(margins)
+
+    def evaluate(self, value: float, sigma: float | None = None, rule: DecisionRule = DecisionRule("simple")) -> Verdict:
+        """Compare a measured ``value`` (SI) with standard uncertainty ``sigma``
+        under ``rule``. Without an uncertainty (a sigma or residual, which
+        carry none) the guard band is 0 and the rule is the simple one."""
+        margin = self.margin(value)
+        guard = rule.k * sigma if rule.rule == "guarded" and sigma is not None and math.isfinite(sigma) else 0.0
+        strict = self.compare in ("GTLT", "LT", "GT")
+        if (margin > guard) if strict else (margin >= guard):
+            return Verdict("pass", margin, guard, margin < self.marginal)
+        if (margin <= -guard) if strict else (margin < -guard):
+            return Verdict("fail", margin, guard, False)
+        inside = margin > 0 if strict else margin >= 0
+        side = "inside the limits, but the uncertainty band crosses a limit" if inside else \
+            "outside the limits, but the uncertainty band reaches inside"
+        return Verdict("conditional", margin, guard, False, f"value {side} (guard band w = {rule.k:g} u)")
+
+    @property
+    def half_tolerance(self) -> float | None:
+        """Half the tolerance zone, SI: the span for two-sided limits, from 0 for a
+        one-sided limit on a non-negative quantity; None where there is no zone."""
+        if self.compare == "EQT":
+            return self.tolerance
+        if self.low is not None and self.high is not None:
+            return (self.high - self.low) / 2.0
+        if self.nonnegative and self.high is not None:
+            return self.high / 2.0
+        return None
+
+    def tur(self, sigma: float | None, k: float) -> float | None:
+        """Test uncertainty ratio: half-tolerance over U = k u (None if either is unknown)."""
+        half = self.half_tolerance
+        if half is None or sigma is None or not sigma > 0:
+            return None
+        return half / (k * sigma)
 
 
 @dataclass(frozen=True)
@@ -111,10 +209,14 @@ class Limits:
     path: str
     text: str
     limits: tuple[Limit, ...]
+    rule: DecisionRule = DecisionRule()
 
     @property
     def sha256(self) -> str:
         return hashlib.sha256(self.text.encode()).hexdigest()
+
+
+NO_LIMITS = Limits("(none)", "", "", "", ())
 
 
 def _unit_of(text: str) -> tuple[str, float]:
@@ -125,27 +227,44 @@ def _unit_of(text: str) -> tuple[str, float]:
 
 def load_limits(path: str | Path) -> Limits:
     root, text = load_file(path)
-    root.mapping(["limits", "model", "description", "version", "parameters"], required=["limits", "parameters"])
+    root.mapping(["limits", "model", "description", "version", "decision_rule", "parameters"], required=["limits", "parameters"])
+    for key in ("limits", "model"):
+        if key in root and (problem := label_problem(root[key].text())):
+            raise root[key].error(f"the name {problem}")
+    name = root["limits"].text()
+    rule = _rule(root["decision_rule"]) if "decision_rule" in root else DecisionRule()
     out: list[Limit] = []
     seen: dict[str, str] = {}
     for key, node in root["parameters"].items():
         group, members = _resolve(key, node)
-        dim = PARAMETERS[group][0]
-        for limit in _limit(f"{group}.{{}}", members, dim, node):
+        for limit in _limit(f"{group}.{{}}", members, PARAMETERS[group], node):
             if limit.name in seen:
                 raise node.error(f"{limit.name} already has a limit (at {seen[limit.name]})")
             seen[limit.name] = limit.where
             out.append(limit)
     if not out:
         raise root["parameters"].error("no limits given")
-    return Limits(root["limits"].text(), root["model"].text() if "model" in root else "", str(path), text, tuple(out))
+    return Limits(name, root["model"].text() if "model" in root else "", str(path), text, tuple(out), rule)
+
+
+def _rule(node: Node) -> DecisionRule:
+    if not node.is_mapping():
+        return DecisionRule(node.choice(RULES))
+    node.mapping(["rule", "k"], required=["rule"])
+    rule = node["rule"].choice(RULES)
+    k = DEFAULT_K
+    if "k" in node:
+        k = node["k"].number(minimum=0.0)
+        if not 0 < k <= 10:
+            raise node["k"].error(f"the coverage factor k lies between 0 and 10 (usually 2), got {k:g}")
+    return DecisionRule(rule, k)
 
 
 def _resolve(key: str, node: Node) -> tuple[str, tuple[str, ...]]:
     if key in PARAMETERS:
-        return key, PARAMETERS[key][1]
+        return key, PARAMETERS[key].members
     group, _, member = key.rpartition(".")
-    if group in PARAMETERS and member in PARAMETERS[group][1]:
+    if group in PARAMETERS and member in PARAMETERS[group].members:
         return group, (member,)
     import difflib
 
@@ -155,7 +274,8 @@ def _resolve(key: str, node: Node) -> tuple[str, tuple[str, ...]]:
     raise node.error(f"unknown parameter {key!r}{hint} (see reports/limits.py PARAMETERS or docs/acceptance.md)")
 
 
-def _limit(template: str, members, dim, node: Node) -> list[Limit]:
+def _limit(template: str, members, parameter: Parameter, node: Node) -> list[Limit]:
+    dim = parameter.dim
     node.mapping(["compare", "low", "high", "nominal", "tolerance", "marginal", "required"], required=["compare"])
     compare = node["compare"].choice(COMPARES)
     need = {"GELE": ("low", "high"), "GTLT": ("low", "high"), "LE": ("high",), "LT": ("high",), "GE": ("low",),
@@ -190,12 +310,27 @@ def _limit(template: str, members, dim, node: Node) -> list[Limit]:
             marginal = fraction * span
         else:
             marginal = m.si(dim)
-            if marginal < 0:
+            if not marginal >= 0:
                 raise m.error("the marginal band cannot be negative")
+        # a band as wide as the zone it sits in would make every passing value marginal
+        zone = _zone(compare, si, parameter.nonnegative)
+        if zone is not None and marginal > 0 and marginal >= zone:
+            raise m.error(f"the marginal band ({m.text()}) is as wide as the half of the passing zone it marks "
+                          f"({zone / factor:g} {unit}): every value would be marginal")
     required = node["required"].boolean() if "required" in node else False
     where = f"{node.file}:{node.line}"
     return [
         Limit(template.format(member), compare, si.get("low"), si.get("high"), si.get("nominal"), si.get("tolerance"),
-              marginal, required, unit, factor, where)
+              marginal, required, unit, factor, where, parameter.analysis, parameter.nonnegative)
         for member in members
     ]
+
+
+def _zone(compare: str, si: dict[str, float], nonnegative: bool) -> float | None:
+    """Half the passing zone (SI), the most a marginal band may be: half the
+    span, the tolerance, or |limit| (from 0 for a non-negative quantity)."""
+    if compare in ("GELE", "GTLT"):
+        return (si["high"] - si["low"]) / 2.0
+    if compare == "EQT":
+        return si["tolerance"]
+    return abs(si.get("high", si.get("low"))) if nonnegative else None

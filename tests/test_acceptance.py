@@ -29,16 +29,17 @@ def limit(compare, low=None, high=None, nominal=None, tolerance=None, marginal=0
     ("EQT", {"nominal": 5, "tolerance": 0.5}, 5.5, "pass"), ("EQT", {"nominal": 5, "tolerance": 0.5}, 4.4, "fail"),
 ])
 def test_comparison_types(compare, kw, value, outcome):
-    assert limit(compare, **kw).evaluate(value)[0] == outcome
+    assert limit(compare, **kw).evaluate(value).outcome == outcome
 
 
 def test_marginal_band_and_margins():
     lim = limit("GELE", low=-1, high=1, marginal=0.2)
-    assert lim.evaluate(0.5) == ("pass", 0.5)
-    assert lim.evaluate(0.9)[0] == "marginal" and lim.evaluate(0.9)[1] == pytest.approx(0.1)
-    assert lim.evaluate(1.2)[0] == "fail" and lim.evaluate(1.2)[1] == pytest.approx(-0.2)
-    assert limit("LE", high=1).evaluate(None) == ("not measured", None)
-    assert limit("LE", high=1, required=True).evaluate(None) == ("fail", None)
+    v = lim.evaluate(0.5)
+    assert (v.outcome, v.margin, v.marginal) == ("pass", 0.5, False)
+    v = lim.evaluate(0.9)
+    assert v.outcome == "pass" and v.marginal and v.margin == pytest.approx(0.1)
+    v = lim.evaluate(1.2)
+    assert v.outcome == "fail" and not v.marginal and v.margin == pytest.approx(-0.2)
 
 
 def test_limits_files_convert_units_and_percent_bands(write):
@@ -102,8 +103,11 @@ def test_strict_limits_fail_on_the_expected_parameters_with_margins(calibrated_r
     record = json.loads((path.with_suffix("") / "report.json").read_text())
     failed = {m["name"] for m in record["duts"][0]["measurements"] if m["outcome"] == "fail"}
     for name in ("accel.bias.x", "accel.scale_factor.z", "gyro.bias.y", "gyro.scale_factor.x", "gyro.misalignment.xy",
-                 "gyro.g_sensitivity.z", "gyro.noise_density.x"):  # noise: required but not measured by this procedure
+                 "gyro.g_sensitivity.z"):
         assert name in failed
+    noise = next(m for m in record["duts"][0]["measurements"] if m["name"] == "gyro.noise_density.x")
+    # required, and not measured by this procedure: it keeps the DUT from passing and says what would measure it
+    assert noise["outcome"] == "not measured" and noise["counts"] and "static recording" in noise["note"]
     assert {m["name"] for m in record["duts"][0]["measurements"] if m["outcome"] == "pass"} >= {"accel.bias_sigma.x", "gyro.bias_sigma.x"}
     bias = next(m for m in record["duts"][0]["measurements"] if m["name"] == "gyro.bias.x")
     assert bias["margin"] == pytest.approx(0.1 - abs(bias["value"]), rel=1e-9) and bias["margin"] < 0
@@ -122,19 +126,24 @@ def test_traceability_hashes_match_the_files(calibrated_run):
     assert record["station_sha256"] == sha(BUILTIN_STATION.encode())
 
 
-def test_a_record_that_cannot_be_written_fails_the_run_loudly(calibrated_run, tmp_path):
+def test_a_record_that_cannot_be_written_fails_loudly_and_touches_nothing(calibrated_run, tmp_path):
     _, path = calibrated_run
     copy = tmp_path / path.name
     shutil.copy(path, copy)
-    (copy.with_suffix("") / "report.json").mkdir(parents=True)  # the record's place is taken: the rename fails
+    shutil.copytree(path.with_suffix(""), copy.with_suffix(""))
+    before = copy.read_bytes()
+    records = copy.with_suffix("") / "records"
+    earlier = {p.name: p.read_bytes() for p in records.iterdir()}
+    shutil.rmtree(records)
+    records.write_text("not a folder")  # the records' place is taken: nothing can be stored
+    current = (copy.with_suffix("") / "report.json").read_bytes()
     r = bench("report", str(copy), "--limits", str(LIMITS / "tactical-mems.yaml"))
-    assert r.returncode == 1 and "FAILED: the acceptance record could not be written" in r.stderr
-    assert "PASS" not in r.stdout
-    assert not [p for p in copy.with_suffix("").iterdir() if p.name.startswith(".report.json")]  # no half file left
-    from bench.runstore import read_run_info
-
-    info = read_run_info(copy)
-    assert info.status == "failed" and "acceptance record" in info.attrs["abort_reason"]
+    assert r.returncode == 1 and "FAILED: the acceptance record could not be stored" in r.stderr
+    assert "PASS" not in r.stdout and "Traceback" not in r.stderr
+    assert copy.read_bytes() == before  # the run file is byte-identical
+    assert (copy.with_suffix("") / "report.json").read_bytes() == current  # the current record is untouched
+    assert not [p for p in copy.with_suffix("").iterdir() if p.name.startswith(".")]  # no half file left
+    assert earlier  # (the fixture's run had a record to lose)
 
 
 def test_the_operator_cancelling_at_the_first_prompt_gives_an_aborted_record(write, tmp_path):
@@ -143,14 +152,15 @@ def test_the_operator_cancelling_at_the_first_prompt_gives_an_aborted_record(wri
     from bench.procedure import load_procedure
     from bench.runner import run_plan
     from bench.station import load_station
-    from reports.acceptance import evaluate, write_record
+    from reports.acceptance import evaluate
+    from reports.records import store_record
 
     proc = write("p.yaml", "procedure: p\nsteps:\n  - prompt: {message: Mount the DUT}\n  - position: {attitude: {up: +z}, record: 1 s}\n")
     plan = compile_plan(load_procedure(proc), load_station())
     outcome = run_plan(plan, tmp_path, TerminalOperator(io.StringIO("q\n")), seed=1)
     assert outcome.result.status == "aborted" and "cancelled" in outcome.result.reason and outcome.result.table_stopped
-    record = evaluate(outcome.path, load_limits(LIMITS / "tactical-mems.yaml"))
-    stored = write_record(record, tmp_path / "report.json")
+    record = evaluate(outcome.path, load_limits(LIMITS / "tactical-mems.yaml"), record_id="r1")
+    stored = store_record(record, outcome.path)
     doc = json.loads(stored.read_text())
     assert doc["outcome"] == "aborted" and doc["run_status"] == "aborted" and doc["duts"][0]["outcome"] == "aborted"
     assert all(m["outcome"] == "not measured" for m in doc["duts"][0]["measurements"])

@@ -144,7 +144,24 @@ def _bad_run_files(folder: Path, good: Path) -> dict[str, tuple[Path, str]]:
     other = folder / "other.h5"
     with h5py.File(other, "w") as f:
         f.attrs["format"] = "someone-elses"
+
+    def broken(name: str, change) -> Path:
+        path = folder / f"{name}.h5"
+        path.write_bytes(data)
+        with h5py.File(path, "a") as f:
+            change(f)
+        return path
+
     return {
+        "no dut_serials": (broken("noserials", lambda f: f.attrs.__delitem__("dut_serials")), "it lacks dut_serials"),
+        "bad json": (broken("badjson", lambda f: f.attrs.__setitem__("dut_serials", "{imu1: ")), "dut_serials is not valid JSON"),
+        "serials not strings": (broken("numbers", lambda f: f.attrs.__setitem__("dut_serials", '{"imu1": 7}')),
+                                "dut_serials must map IMU names to serial strings"),
+        "version one": (broken("one", lambda f: f.attrs.__setitem__("format_version", "one")),
+                        "format_version is 'one', expected a whole number"),
+        "no site": (broken("nosite", lambda f: f.__delitem__("site")), "it lacks /site"),
+        "no steps": (broken("nosteps", lambda f: f.__delitem__("steps")), "it lacks /steps"),
+        "bad status": (broken("status", lambda f: f.attrs.__setitem__("status", "great")), "status is 'great', expected one of"),
         "truncated": (truncated, "not a readable HDF5 file"),
         "not hdf5": (text, "not a readable HDF5 file"),
         "newer format": (newer, "format version 99 is newer than this software reads (1); upgrade bench"),
@@ -154,13 +171,27 @@ def _bad_run_files(folder: Path, good: Path) -> dict[str, tuple[Path, str]]:
 
 
 @pytest.mark.parametrize("command", ["show", "analyze", "noise", "report", "replay", "resume", "export"])
-@pytest.mark.parametrize("case", ["truncated", "not hdf5", "newer format", "not a run file", "missing"])
+@pytest.mark.parametrize("case", ["truncated", "not hdf5", "newer format", "not a run file", "missing", "no dut_serials", "bad json",
+                                  "serials not strings", "version one", "no site", "no steps", "bad status"])
 def test_bad_run_files(command, case, good_run, tmp_path, capsys):
     path, message = _bad_run_files(tmp_path, good_run)[case]
     argv = {"show": ["show", str(path)], "analyze": ["analyze", str(path)], "noise": ["noise", str(path)],
             "report": ["report", str(path)], "replay": ["replay", str(path)], "resume": ["run", "--resume", str(path)],
             "export": ["export", str(path), str(tmp_path / "out.csv")]}[command]
     refused(capsys, argv, tmp_path, str(path), message)
+
+
+def test_one_bad_file_does_not_hide_the_others_in_bench_runs(good_run, tmp_path, capsys):
+    folder = tmp_path / "runs"
+    folder.mkdir()
+    _bad_run_files(folder, good_run)
+    (folder / good_run.name).write_bytes(good_run.read_bytes())
+    assert main(["runs", str(folder)]) == 0
+    out, err = capsys.readouterr()
+    lines = out.splitlines()
+    assert "Traceback" not in err and sum("unreadable" in line for line in lines) == len(list(folder.glob("*.h5"))) - 1
+    good = next(line for line in lines if good_run.name in line)
+    assert "complete" in good and "SIM-0001" in good and "multiposition" in good
 
 
 def test_a_complete_run_is_not_resumed(good_run, tmp_path, capsys):

@@ -3,6 +3,8 @@
 # far too large, and so is its noise). Used to show a FAIL with margins.
 limits: strict-example
 model: navigation-grade IMU (example)
+# ISO 14253-1 / ILAC-G8 guarded acceptance: pass only with the 2-sigma band inside the limits
+decision_rule: {rule: guarded, k: 2}
 parameters:
   accel.bias: {compare: GELE, low: -10 mg, high: 10 mg}
   accel.scale_factor: {compare: GELE, low: -500 ppm, high: 500 ppm}

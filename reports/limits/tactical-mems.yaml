@@ -4,6 +4,8 @@
 # calibration of such a unit must achieve and what its raw errors may be.
 limits: tactical-mems
 model: tactical MEMS (paper Tables I-III)
+# ISO 14253-1 / ILAC-G8 guarded acceptance: pass only with the 2-sigma band inside the limits
+decision_rule: {rule: guarded, k: 2}
 parameters:
   accel.bias: {compare: GELE, low: -1000 mg, high: 1000 mg, marginal: 10 %}
   accel.bias_sigma: {compare: LE, high: 0.25 mg}
