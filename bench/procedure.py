@@ -5,6 +5,10 @@
 the file and line it came from. Nothing here knows the station; resolving
 attitudes and checking limits is :mod:`bench.plan`'s job. The format is
 documented in ``docs/procedures.md``.
+
+Work is bounded (:class:`Bounds`): the number of steps a procedure expands
+to is checked before each sweep or repeat is expanded, from its size, so a
+``repeat: {count: 1e9}`` is refused at once rather than after filling memory.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from bench import units as u
 from bench.errors import ConfigError
-from bench.schema import read_axis, read_rotation
+from bench.schema import read_axis, read_bounded, read_label, read_rotation
 from bench.yamlfile import Node, load_file
 
 STEP_KINDS = ("position", "rate", "wait", "prompt")
@@ -42,6 +46,29 @@ _DEFAULTABLE = {
 POSITION_SETTLE_TOLERANCE = math.radians(0.01)
 RATE_SETTLE_TOLERANCE = math.radians(0.05)
 SETTLE_TIME = 1.0
+MAX_ANGLE = 2 * math.pi  # rad: a target or tilt beyond a full turn is a mistake
+_DAY = 86_400.0
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """How much work a procedure may ask for; a top-level ``bounds`` block
+    raises them up to :data:`BOUNDS_CAP`. Times in s."""
+
+    max_steps: int = 100_000  # steps after every sweep, repeat and include is expanded
+    max_step_duration: float = _DAY  # one step's record (or wait), settle time or settle timeout
+    max_duration: float = 7 * _DAY  # the plan's estimated duration
+
+    def describe(self, key: str) -> str:
+        value = getattr(self, key)
+        return f"{value:,}" if key == "max_steps" else _hours(value)
+
+
+BOUNDS_CAP = Bounds(max_steps=1_000_000, max_step_duration=7 * _DAY, max_duration=31 * _DAY)
+
+
+def _hours(seconds: float) -> str:
+    return f"{seconds / 3600:g} h"
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,6 +148,7 @@ class Procedure:
     steps: tuple[StepSpec, ...]
     files: tuple[SourceFile, ...]  # the procedure file first, then every included file
     analyses: tuple[str, ...] = ()
+    bounds: Bounds = Bounds()
 
     @property
     def path(self) -> str:
@@ -140,37 +168,77 @@ class Procedure:
 
 
 @dataclass
+class _Budget:
+    """The procedure's bounds and the steps expanded so far, shared by every
+    file and construct of one procedure."""
+
+    bounds: Bounds
+    steps: int = 0
+    loaded: dict[str, tuple[Node, str]] = field(default_factory=dict)  # included files, read once
+
+    def take(self, n: int, node: Node, what: str) -> None:
+        """Count ``n`` more steps (a lower bound when a construct is checked before it expands)."""
+        if self.steps + n > self.bounds.max_steps:
+            raise node.error(f"{what} expands the procedure to more than {self.bounds.max_steps:,} steps "
+                             f"(at least {self.steps + n:,}); the limit is bounds.max_steps "
+                             f"(a top-level 'bounds' block may raise it to {BOUNDS_CAP.max_steps:,})")
+        self.steps += n
+
+
+@dataclass
 class _Context:
     defaults: dict[str, dict[str, Node]]
     tags: tuple[str, ...]
     stack: tuple[str, ...]  # files being included, to catch cycles
-    files: list[SourceFile] = field(default_factory=list)
+    files: list[SourceFile]
+    budget: _Budget
+
+
+_TOP_LEVEL = ["procedure", "description", "tags", "analyses", "bounds", "defaults", "steps"]
 
 
 def load_procedure(path: str | Path) -> Procedure:
     """Read, validate and expand a procedure file (raises ConfigError)."""
     path = Path(path)
     root, text = load_file(path)
-    ctx = _Context({}, (), (str(path.resolve()),))
-    ctx.files.append(SourceFile(str(path), text))
+    root.mapping(_TOP_LEVEL, required=["procedure", "steps"])
+    bounds = _bounds(root["bounds"]) if "bounds" in root else Bounds()
+    ctx = _Context({}, (), (str(path.resolve()),), [SourceFile(str(path), text)], _Budget(bounds))
     name, description, steps = _procedure(root, path, ctx)
     if not steps:
         raise root.error("the procedure has no steps")
     analyses = tuple(n.choice(ANALYSES) for n in root["analyses"].seq()) if "analyses" in root else ()
-    return Procedure(name, description, tuple(steps), tuple(ctx.files), analyses)
+    return Procedure(name, description, tuple(steps), tuple(ctx.files), analyses, bounds)
+
+
+def _bounds(node: Node) -> Bounds:
+    """A ``bounds`` block: each limit positive and at most BOUNDS_CAP's."""
+    node.mapping(["max_steps", "max_step_duration", "max_duration"])
+    d, cap = Bounds(), BOUNDS_CAP
+    steps = int(node["max_steps"].number(integer=True, minimum=1, maximum=cap.max_steps)) if "max_steps" in node else d.max_steps
+
+    def duration(key: str) -> float:
+        if key not in node:
+            return getattr(d, key)
+        return read_bounded(node[key], u.TIME, 0.0, getattr(cap, key), "h", above=True)
+
+    return Bounds(steps, duration("max_step_duration"), duration("max_duration"))
 
 
 def _procedure(root: Node, path: Path, ctx: _Context, overrides: Node | None = None) -> tuple[str, str, list[StepSpec]]:
     """One procedure file; ``overrides`` are an including site's defaults,
-    which win over the file's own."""
-    root.mapping(["procedure", "description", "tags", "analyses", "defaults", "steps"], required=["procedure", "steps"])
-    name = root["procedure"].text()
+    which win over the file's own. An included file's ``bounds`` are checked
+    but the outermost file's govern the whole procedure."""
+    root.mapping(_TOP_LEVEL, required=["procedure", "steps"])
+    if "bounds" in root:
+        _bounds(root["bounds"])
+    name = read_label(root["procedure"], "the procedure name")
     description = root["description"].text() if "description" in root else ""
     tags = ctx.tags + (_tags(root["tags"]) if "tags" in root else ())
     defaults = _defaults(root["defaults"], ctx.defaults) if "defaults" in root else ctx.defaults
     if overrides is not None:
         defaults = _defaults(overrides, defaults)
-    return name, description, _steps(root["steps"], path, _Context(defaults, tags, ctx.stack, ctx.files))
+    return name, description, _steps(root["steps"], path, _Context(defaults, tags, ctx.stack, ctx.files, ctx.budget))
 
 
 def _tags(node: Node) -> tuple[str, ...]:
@@ -210,33 +278,71 @@ def _steps(node: Node, path: Path, ctx: _Context) -> list[StepSpec]:
         elif kind == "include":
             out += _include(body, path, ctx)
         else:
+            ctx.budget.take(1, body, f"this {kind} step")
             out.append(_step(kind, body, ctx))
     return out
+
+
+def _body(node: Node) -> Node:
+    node["steps"].seq(min_items=1)  # an empty body would let a huge count loop doing nothing
+    return node["steps"]
 
 
 def _sweep(node: Node, path: Path, ctx: _Context) -> list[StepSpec]:
     node.mapping(["variable", "values", "both_signs", "steps"], required=["variable", "values", "steps"])
     var = _variable_name(node["variable"])
-    values = _values(node["values"])
-    if "both_signs" in node and node["both_signs"].boolean():
+    both = "both_signs" in node and node["both_signs"].boolean()
+    listed = _values(node["values"]) if node["values"].is_sequence() else None  # a list is no longer than its file
+    count = (len(listed) if listed is not None else _value_count(node["values"])) * (2 if both else 1)
+    body = _body(node)
+    ctx.budget.take(count * _least_steps(body), node, f"this sweep of {count:,} values")
+    values = listed if listed is not None else _values(node["values"])
+    if both:
         # interleaved (v1, -v1, v2, -v2, ...) so that a slow bias drift does not
         # line up with the values and leak into a fitted slope
         values = [x for q in values for x in (q, u.Quantity(-q.value, q.dim, q.text[1:] if q.text.startswith("-") else "-" + q.text))]
-    out: list[StepSpec] = []
-    for q in values:
-        out += _steps(node["steps"].with_env({var: q}), path, ctx)
-    return out
+    return _iterate(body, [{var: q} for q in values], count * _least_steps(body), path, ctx)
 
 
 def _repeat(node: Node, path: Path, ctx: _Context) -> list[StepSpec]:
     node.mapping(["count", "variable", "steps"], required=["count", "steps"])
     count = int(node["count"].number(integer=True, minimum=1))
     var = _variable_name(node["variable"]) if "variable" in node else None
+    body = _body(node)
+    ctx.budget.take(count * _least_steps(body), node, f"this repeat of {count:,} passes")
+    envs = [{var: u.Quantity(float(i), u.DIMENSIONLESS, str(i))} if var else {} for i in range(1, count + 1)]
+    return _iterate(body, envs, count * _least_steps(body), path, ctx)
+
+
+def _iterate(body: Node, envs: list[dict], reserved: int, path: Path, ctx: _Context) -> list[StepSpec]:
+    """Expand ``body`` once per variable binding; ``reserved`` steps were
+    counted before expanding and are given back to be counted exactly."""
+    ctx.budget.steps -= reserved
     out: list[StepSpec] = []
-    for i in range(1, count + 1):
-        steps = node["steps"].with_env({var: u.Quantity(float(i), u.DIMENSIONLESS, str(i))}) if var else node["steps"]
-        out += _steps(steps, path, ctx)
+    for env in envs:
+        out += _steps(body.with_env(env), path, ctx)
     return out
+
+
+def _least_steps(steps: Node) -> int:
+    """How many steps one pass over ``steps`` expands to at least, read from
+    the sizes of its sweeps and repeats without expanding them (an include,
+    or a size that needs a variable not yet bound, counts as 1)."""
+    total = 0
+    for item in steps.seq():
+        n = 1
+        try:
+            (kind,) = item.value.keys()
+            body = item[kind]
+            if kind == "sweep":
+                both = "both_signs" in body and body["both_signs"].value is True
+                n = _value_count(body["values"]) * (2 if both else 1) * _least_steps(body["steps"])
+            elif kind == "repeat":
+                n = int(body["count"].number(integer=True, minimum=1)) * _least_steps(body["steps"])
+        except (ConfigError, AttributeError, ValueError):
+            pass  # reported with its line when it is expanded
+        total += max(n, 1)
+    return total
 
 
 def _include(node: Node, path: Path, ctx: _Context) -> list[StepSpec]:
@@ -248,10 +354,15 @@ def _include(node: Node, path: Path, ctx: _Context) -> list[StepSpec]:
     target = (path.parent / file_node.text()).resolve()
     if str(target) in ctx.stack:
         raise file_node.error(f"{file_node.text()} includes itself (through {' -> '.join(Path(s).name for s in ctx.stack)})")
-    root, text = _load_included(target, file_node)
-    ctx.files.append(SourceFile(str(target), text))
-    inner = _Context(ctx.defaults, ctx.tags, ctx.stack + (str(target),), ctx.files)
-    return _procedure(root, target, inner, overrides)[2]
+    if str(target) not in ctx.budget.loaded:  # a sweep over an include reads the file once and stores it once
+        ctx.budget.loaded[str(target)] = _load_included(target, file_node)
+        ctx.files.append(SourceFile(str(target), ctx.budget.loaded[str(target)][1]))
+    root = ctx.budget.loaded[str(target)][0]
+    inner = _Context(ctx.defaults, ctx.tags, ctx.stack + (str(target),), ctx.files, ctx.budget)
+    steps = _procedure(root, target, inner, overrides)[2]
+    if not steps:
+        raise file_node.error(f"the included file {file_node.text()} has no steps")
+    return steps
 
 
 def _load_included(target: Path, where: Node) -> tuple[Node, str]:
@@ -270,6 +381,31 @@ def _variable_name(node: Node) -> str:
     return name
 
 
+def _range(node: Node) -> tuple[u.Quantity, u.Quantity, float | None, int]:
+    """A ``{from, to, step | count}`` range: its ends, its step (None for a
+    count) and its number of values, found without listing them."""
+    node.mapping(["from", "to", "step", "count"], required=["from", "to"])
+    start, stop = _any(node["from"]), _any(node["to"])
+    if stop.dim != start.dim:
+        raise node["to"].error(f"'to' must have the same kind of unit as 'from' ({start.text!r})")
+    if ("step" in node) == ("count" in node):
+        raise node.error("give exactly one of 'step' or 'count'")
+    if "count" in node:
+        return start, stop, None, int(node["count"].number(integer=True, minimum=1))
+    step = node["step"].quantity(start.dim).value
+    if step == 0 or (stop.value - start.value) * step < 0:
+        raise node["step"].error("the step must be non-zero and go from 'from' towards 'to'")
+    n = (stop.value - start.value) / step
+    if not math.isfinite(n):
+        raise node["step"].error(f"the step is too small for the range from {start.text!r} to {stop.text!r}")
+    return start, stop, step, int(math.floor(n + 1e-9)) + 1
+
+
+def _value_count(node: Node) -> int:
+    """How many values a sweep's ``values`` give (nothing is listed)."""
+    return len(node.seq(min_items=1)) if node.is_sequence() else _range(node)[3]
+
+
 def _values(node: Node) -> list[u.Quantity]:
     if node.is_sequence():
         items = node.seq(min_items=1)
@@ -278,25 +414,13 @@ def _values(node: Node) -> list[u.Quantity]:
             if q.dim != values[0].dim:
                 raise i.error(f"all values of a sweep must have the same kind of unit as {values[0].text!r}")
         return values
-    node.mapping(["from", "to", "step", "count"], required=["from", "to"])
-    start, stop = _any(node["from"]), _any(node["to"])
-    if stop.dim != start.dim:
-        raise node["to"].error(f"'to' must have the same kind of unit as 'from' ({start.text!r})")
+    start, stop, step, n = _range(node)
     unit = start.text.split(None, 1)[1] if " " in start.text else ""
     factor = (u.parse_any(f"1 {unit}").value if unit else 1.0) or 1.0
-    if ("step" in node) == ("count" in node):
-        raise node.error("give exactly one of 'step' or 'count'")
-    if "step" in node:
-        step = node["step"].quantity(start.dim).value
-        if step == 0 or (stop.value - start.value) * step < 0:
-            raise node["step"].error("the step must be non-zero and go from 'from' towards 'to'")
-        n = int(math.floor((stop.value - start.value) / step + 1e-9)) + 1
+    if step is not None:
         raw = [start.value + i * step for i in range(n)]
     else:
-        n = int(node["count"].number(integer=True, minimum=1))
         raw = list(np.linspace(start.value, stop.value, n)) if n > 1 else [start.value]
-    if len(raw) > 100_000:
-        raise node.error(f"the sweep expands to {len(raw)} values; that is surely a mistake")
     return [u.Quantity(v, start.dim, f"{v / factor:.10g} {unit}".strip()) for v in raw]
 
 
@@ -340,6 +464,7 @@ def _step(kind: str, node: Node, ctx: _Context) -> StepSpec:
         duration = node["duration"].si(u.TIME)
         if duration <= 0:
             raise node["duration"].error("a wait lasts a positive time")
+        _within_step_bound(node["duration"], duration, ctx, "a wait")
         name = node["name"].text() if "name" in node else f"wait {node['duration'].text()}"
         return StepSpec(name=name, record=duration, **common)
     node.mapping(_FIELDS["prompt"], required=["message"])
@@ -360,7 +485,7 @@ def _settle(node: Node, ctx: _Context, kind: str, tolerance_dim: u.Dim, default_
         value = found.si(dim)
         if value < 0 or (key != "time" and value == 0):
             raise found.error(f"settle {key} must be positive")
-        return value
+        return _within_step_bound(found, value, ctx, f"a settle {key}") if dim == u.TIME else value
 
     return {
         "settle_tolerance": get("tolerance", tolerance_dim, default_tolerance),
@@ -376,7 +501,16 @@ def _record(node: Node, ctx: _Context, kind: str) -> float:
     value = found.si(u.TIME)
     if value < 0:
         raise found.error("a record duration cannot be negative")
-    return value
+    return _within_step_bound(found, value, ctx, "a record")
+
+
+def _within_step_bound(node: Node, seconds: float, ctx: _Context, what: str) -> float:
+    """``seconds`` if at most bounds.max_step_duration; a day of 1 kHz samples is already gigabytes."""
+    bounds = ctx.budget.bounds
+    if seconds > bounds.max_step_duration:
+        raise node.error(f"{what} of {_hours(seconds)} is longer than bounds.max_step_duration = {_hours(bounds.max_step_duration)} "
+                         f"(a top-level 'bounds' block may raise it to {_hours(BOUNDS_CAP.max_step_duration)})")
+    return seconds
 
 
 def _position(node: Node, ctx: _Context, common: dict[str, Any]) -> StepSpec:
@@ -384,7 +518,7 @@ def _position(node: Node, ctx: _Context, common: dict[str, Any]) -> StepSpec:
         raise node.error("a position step gives exactly one of 'angles' (table axis angles) or 'attitude' (IMU attitude)")
     angles = attitude = None
     if "angles" in node:
-        angles = {name: value.si(u.ANGLE) for name, value in node["angles"].items()}
+        angles = {name: _angle(value) for name, value in node["angles"].items()}
         if not angles:
             raise node["angles"].error("name at least one table axis and its angle")
         label = ", ".join(f"{k} {v.text()}" for k, v in node["angles"].items())
@@ -402,6 +536,10 @@ def _position(node: Node, ctx: _Context, common: dict[str, Any]) -> StepSpec:
     )
 
 
+def _angle(node: Node) -> float:
+    return read_bounded(node, u.ANGLE, -MAX_ANGLE, MAX_ANGLE, "deg")
+
+
 def _attitude(node: Node) -> Attitude:
     node.mapping(["imu", "up", "tilt_about", "tilt", "turn"], required=["up"])
     up = read_axis(node["up"])
@@ -410,8 +548,8 @@ def _attitude(node: Node) -> Attitude:
         raise node["tilt_about"].error("the tilt axis must be perpendicular to the 'up' axis")
     if ("tilt" in node) != (tilt_about is not None):
         raise node.error("'tilt' and 'tilt_about' go together")
-    tilt = node["tilt"].si(u.ANGLE) if "tilt" in node else 0.0
-    turn = node["turn"].si(u.ANGLE) if "turn" in node else None
+    tilt = _angle(node["tilt"]) if "tilt" in node else 0.0
+    turn = _angle(node["turn"]) if "turn" in node else None
     parts = [f"{node['up'].text()} up"]
     if tilt_about is not None:
         parts.append(f"tilted {node['tilt'].text()} about {node['tilt_about'].text()}")
@@ -445,11 +583,11 @@ def _rate(node: Node, ctx: _Context, common: dict[str, Any]) -> StepSpec:
         if rate == 0:
             raise node["rate"].error("revolutions need a non-zero rate")
     if revolutions is not None:
-        record = revolutions * 2 * math.pi / abs(rate)
+        record = _within_step_bound(found, revolutions * 2 * math.pi / abs(rate), ctx, f"a record of {revolutions} revolutions")
     elif whole_revolutions and record > 0:
-        turns = math.ceil(record * abs(rate) / (2 * math.pi) - 1e-9)
+        turns = max(1, math.ceil(record * abs(rate) / (2 * math.pi) - 1e-9))
         revolutions = turns
-        record = turns * 2 * math.pi / abs(rate)
+        record = _within_step_bound(node["rate"], turns * 2 * math.pi / abs(rate), ctx, "a record rounded up to whole revolutions")
     axis = node["axis"].text() if "axis" in node else None
     about = read_axis(node["about"]) if "about" in node else None
     about_text = node["about"].text() if "about" in node else None

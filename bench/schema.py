@@ -1,13 +1,17 @@
 """Readers for values that station and procedure files share: axes,
-rotations, per-axis triples and matrices of quantities."""
+rotations, per-axis triples and matrices of quantities, bounded quantities,
+names."""
 
 from __future__ import annotations
+
+import re
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from analysis.kinematics import axis_vector
-from bench.units import ANGLE, Dim
+from bench.names import label_problem, serial_problem
+from bench.units import ANGLE, Dim, parse_quantity
 from bench.yamlfile import Node
 
 AXIS_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z", "x", "y", "z")
@@ -66,3 +70,46 @@ def read_matrix(node: Node, dim: Dim) -> np.ndarray:
         raise node.error("expected three rows of three values")
     return np.array([[item.si(dim) for item in row.seq()] for row in rows])
 
+
+
+IDENTIFIER_MAX = 32
+_IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_-]*")
+IDENTIFIER_RULE = f"1 to {IDENTIFIER_MAX} characters: letters, digits, '_' and '-', starting with a letter"
+
+
+def read_label(node: Node, what: str) -> str:
+    """A display name (procedure, station): bench.names' label rule, errors at the file's line."""
+    text = node.text()
+    problem = label_problem(text)
+    if problem:
+        raise node.error(f"{what} {text!r:.90} {problem}")
+    return text
+
+
+def read_serial(node: Node, what: str) -> str:
+    """A DUT serial, which names files and folders: bench.names' serial rule."""
+    text = node.text()
+    problem = serial_problem(text)
+    if problem:
+        raise node.error(f"{what} {text!r:.90} {problem}")
+    return text
+
+
+def read_identifier(node: Node, what: str) -> str:
+    """An IMU or table axis name: procedures refer to it as a YAML key and run
+    files use it as an HDF5 group name, so it is a plain identifier."""
+    text = node.text()
+    if len(text) > IDENTIFIER_MAX or not _IDENTIFIER.fullmatch(text):
+        raise node.error(f"{what} {text!r:.90} is not a valid name; a name is {IDENTIFIER_RULE}")
+    return text
+
+
+def read_bounded(node: Node, dim: Dim, low: float, high: float, unit: str, above: bool = False) -> float:
+    """A quantity in SI within [low, high] (``above``: strictly above ``low``);
+    the error quotes the bounds in ``unit``, e.g. 'from -500 m to 10000 m'."""
+    value = node.si(dim)
+    if value > high or value < low or (above and value == low):
+        f = parse_quantity(f"1 {unit}", dim).value
+        span = f"above {low / f:g} {unit} and at most" if above else f"from {low / f:g} {unit} to"
+        raise node.error(f"expected a value {span} {high / f:g} {unit}, got {node.text()!r}")
+    return value

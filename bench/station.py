@@ -3,7 +3,9 @@
 :func:`load_station` reads and validates a station YAML into a frozen
 :class:`StationConfig`; nothing is connected or moved. The built-in simulated
 station (``bench/stations/simulated.yaml``) is used when no file is given.
-The format is documented in ``docs/station.md``.
+The format is documented in ``docs/station.md``, with the plausible range
+of every number (a height of 1e9 m would give a "local gravity" of
+7e5 m/s^2; such values are refused with the file and line).
 """
 
 from __future__ import annotations
@@ -21,7 +23,9 @@ from analysis.earth import Site
 from analysis.error_model import ImuErrorModel, Stochastic
 from analysis.kinematics import AxisChain
 from bench import units as u
-from bench.schema import read_axis, read_matrix, read_rotation, read_triple
+from bench.schema import (
+    read_axis, read_bounded, read_identifier, read_label, read_matrix, read_rotation, read_serial, read_triple,
+)
 from bench.yamlfile import Node, load_file, load_text
 from drivers.imu.stim300 import Stim300Link
 from drivers.imu.stim300_format import ACCEL_LSB, IDENTIFIERS, layout
@@ -32,6 +36,19 @@ TABLE_BACKENDS = ("simulated", "modbus")
 IMU_BACKENDS = ("simulated", "stim300")
 STIM300_RATES_HZ = (125.0, 250.0, 500.0, 1000.0, 2000.0)
 BUILTIN_STATION = "simulated.yaml"
+# Plausible ranges (SI): beyond them a value is a typo or a unit mistake.
+HEIGHT_RANGE = (-500.0, 10_000.0)  # m: where WGS-84 normal gravity with its height terms holds for a bench
+MAX_HEADING = 2 * math.pi
+MAX_RANGE_ANGLE = 20 * math.pi  # rad: a limited axis' cable wrap, ten turns either way
+MAX_RATE = math.radians(36_000.0)  # rad/s: 100 rev/s
+MAX_ACCELERATION = math.radians(100_000.0)  # rad/s^2
+MAX_STATE_RATE = 10_000.0  # Hz
+MAX_SAMPLE_RATE = 10_000.0  # Hz
+MAX_WINDOW = math.radians(10.0)  # rad, rad/s: the table's own in-position and at-rate bands
+SERVO_FREQUENCY_RANGE = (0.1, 200.0)  # Hz
+MAX_LEVER_ARM = 2.0  # m, per component: the IMU sits on the table's platform
+TEMPERATURE_RANGE = (-60.0, 150.0)  # degC
+MAX_CORRELATION_TIME = 1e6  # s
 
 
 @dataclass(frozen=True)
@@ -149,16 +166,16 @@ def parse_station(root: Node, text: str, label: str) -> StationConfig:
         if imu.backend == "simulated" and table.backend != "simulated":
             raise node["backend"].error("a simulated IMU rides the simulated table; this station's table is "
                                         f"{table.backend!r} (use a real IMU backend, or the simulated table)")
-    return StationConfig(root["station"].text(), site, table, imus, label, text)
+    return StationConfig(read_label(root["station"], "the station name"), site, table, imus, label, text)
 
 
 def _site(node: Node, table: Node) -> Site:
     node.mapping(["latitude", "height"], required=["latitude"])
-    latitude = node["latitude"].si(u.ANGLE)
+    latitude = node["latitude"].si(u.ANGLE)  # finite: NaN and infinities are refused by the unit parser
     if abs(latitude) > math.pi / 2:
         raise node["latitude"].error("latitude must lie between -90 deg and 90 deg")
-    height = node["height"].si(u.LENGTH) if "height" in node else 0.0
-    heading = table["heading"].si(u.ANGLE) if "heading" in table else 0.0
+    height = read_bounded(node["height"], u.LENGTH, *HEIGHT_RANGE, "m") if "height" in node else 0.0
+    heading = read_bounded(table["heading"], u.ANGLE, -MAX_HEADING, MAX_HEADING, "deg") if "heading" in table else 0.0
     return Site(latitude, height, heading)
 
 
@@ -167,6 +184,12 @@ def _positive(node: Node, dim: u.Dim) -> float:
     if value <= 0:
         raise node.error(f"must be positive, got {node.text()!r}")
     return value
+
+
+def _up_to(node: Node, dim: u.Dim, high: float, unit: str) -> float:
+    """A positive quantity of at most ``high`` (SI), the error in ``unit``."""
+    _positive(node, dim)
+    return read_bounded(node, dim, 0.0, high, unit)
 
 
 def _table(node: Node) -> TableConfig:
@@ -196,7 +219,7 @@ def _table(node: Node) -> TableConfig:
     if "simulation" in node:
         sim = node["simulation"].mapping(["servo_frequency", "servo_damping"])
         servo = ServoConfig(
-            _positive(sim["servo_frequency"], u.FREQUENCY) if "servo_frequency" in sim else servo.frequency_hz,
+            read_bounded(sim["servo_frequency"], u.FREQUENCY, *SERVO_FREQUENCY_RANGE, "Hz") if "servo_frequency" in sim else servo.frequency_hz,
             sim["servo_damping"].number(minimum=0.05) if "servo_damping" in sim else servo.damping,
         )
         if servo.damping >= 1.0:
@@ -204,9 +227,10 @@ def _table(node: Node) -> TableConfig:
     return TableConfig(
         backend=backend,
         axes=axes,
-        state_rate_hz=_positive(node["state_rate"], u.FREQUENCY) if "state_rate" in node else 100.0,
-        in_position_window=_positive(node["in_position_window"], u.ANGLE) if "in_position_window" in node else math.radians(0.001),
-        at_rate_window=_positive(node["at_rate_window"], u.RATE) if "at_rate_window" in node else math.radians(0.01),
+        state_rate_hz=_up_to(node["state_rate"], u.FREQUENCY, MAX_STATE_RATE, "Hz") if "state_rate" in node else 100.0,
+        in_position_window=(_up_to(node["in_position_window"], u.ANGLE, MAX_WINDOW, "deg")
+                            if "in_position_window" in node else math.radians(0.001)),
+        at_rate_window=_up_to(node["at_rate_window"], u.RATE, MAX_WINDOW, "deg/s") if "at_rate_window" in node else math.radians(0.01),
         servo=servo,
         model=node["model"].text() if "model" in node else "",
         link=link,
@@ -277,16 +301,16 @@ def _axis(node: Node) -> AxisConfig:
         items = r.seq() if r.is_sequence() else []
         if len(items) != 2:
             raise r.error("expected 'continuous' or [min, max] angles such as [-90 deg, 90 deg]")
-        lo, hi = items[0].si(u.ANGLE), items[1].si(u.ANGLE)
+        lo, hi = (read_bounded(i, u.ANGLE, -MAX_RANGE_ANGLE, MAX_RANGE_ANGLE, "deg") for i in items)
         if not lo < hi:
             raise r.error("the range's minimum must be below its maximum")
         rng = (lo, hi)
     return AxisConfig(
-        name=node["name"].text(),
+        name=read_identifier(node["name"], "the axis name"),
         axis=tuple(read_axis(node["axis"])),
         range=rng,
-        rate_limit=_positive(node["rate_limit"], u.RATE),
-        acceleration_limit=_positive(node["acceleration_limit"], u.ANGULAR_ACCELERATION),
+        rate_limit=_up_to(node["rate_limit"], u.RATE, MAX_RATE, "deg/s"),
+        acceleration_limit=_up_to(node["acceleration_limit"], u.ANGULAR_ACCELERATION, MAX_ACCELERATION, "deg/s^2"),
     )
 
 
@@ -295,8 +319,10 @@ def _imu(node: Node) -> ImuConfig:
         ["name", "serial", "backend", "model", "sample_rate", "mount", "lever_arm", "simulation", "stim300"],
         required=["name", "serial", "backend", "sample_rate"],
     )
+    name = read_identifier(node["name"], "the IMU name")
+    serial = read_serial(node["serial"], "the serial")
     backend = node["backend"].choice(IMU_BACKENDS)
-    sample_rate = _positive(node["sample_rate"], u.FREQUENCY)
+    sample_rate = _up_to(node["sample_rate"], u.FREQUENCY, MAX_SAMPLE_RATE, "Hz")
     link = None
     if backend == "stim300":
         if "stim300" not in node:
@@ -321,10 +347,10 @@ def _imu(node: Node) -> ImuConfig:
         items = node["lever_arm"].seq()
         if len(items) != 3:
             raise node["lever_arm"].error("expected three lengths (x, y, z) such as [0 m, 0 m, 0.05 m]")
-        lever = np.array([i.si(u.LENGTH) for i in items])
+        lever = np.array([read_bounded(i, u.LENGTH, -MAX_LEVER_ARM, MAX_LEVER_ARM, "m") for i in items])
     return ImuConfig(
-        name=node["name"].text(),
-        serial=node["serial"].text(),
+        name=name,
+        serial=serial,
         backend=backend,
         sample_rate_hz=sample_rate,
         mount=read_rotation(node["mount"]) if "mount" in node else Rotation.identity(),
@@ -344,7 +370,7 @@ def _truth(node: Node) -> tuple[ImuErrorModel, float]:
     node.mapping(["temperature", "accelerometer", "gyroscope"], required=["accelerometer", "gyroscope"])
     accel_k, accel_b, _, accel_s = _triad(node["accelerometer"], u.ACCELERATION, u.ACCEL_NOISE_DENSITY, gyro=False)
     gyro_k, gyro_b, g_sens, gyro_s = _triad(node["gyroscope"], u.RATE, u.GYRO_NOISE_DENSITY, gyro=True)
-    temperature = node["temperature"].si(u.TEMPERATURE) if "temperature" in node else 25.0
+    temperature = read_bounded(node["temperature"], u.TEMPERATURE, *TEMPERATURE_RANGE, "degC") if "temperature" in node else 25.0
     model = ImuErrorModel(accel_k, accel_b, gyro_k, gyro_b, g_sens, accel_s, gyro_s)
     return model, temperature
 
@@ -372,12 +398,21 @@ def _triad(node: Node, value_dim: u.Dim, density_dim: u.Dim, gyro: bool):
         gn = node["g_sensitivity"]
         g = read_matrix(gn, u.G_SENSITIVITY) if gn.is_sequence() and gn.seq() and gn.seq()[0].is_sequence() else np.diag(read_triple(gn, u.G_SENSITIVITY))
     tc = read_triple(node["correlation_time"], u.TIME) if "correlation_time" in node else np.ones(3)
-    if np.any(tc <= 0):
-        raise node["correlation_time"].error("correlation times must be positive")
+    if np.any(tc <= 0) or np.any(tc > MAX_CORRELATION_TIME):
+        raise node["correlation_time"].error(f"correlation times must be positive and at most {MAX_CORRELATION_TIME:g} s")
+
+    def magnitude(key: str, dim: u.Dim) -> np.ndarray:
+        if key not in node:
+            return np.zeros(3)
+        values = read_triple(node[key], dim)
+        if np.any(values < 0):
+            raise node[key].error(f"a {key.replace('_', ' ')} is a size: zero or positive")
+        return values
+
     stochastic = Stochastic(
-        bias_instability=read_triple(node["bias_instability"], value_dim) if "bias_instability" in node else np.zeros(3),
+        bias_instability=magnitude("bias_instability", value_dim),
         correlation_time=tc,
-        noise_density=read_triple(node["noise_density"], density_dim) if "noise_density" in node else np.zeros(3),
-        quantisation=read_triple(node["quantisation"], value_dim) if "quantisation" in node else np.zeros(3),
+        noise_density=magnitude("noise_density", density_dim),
+        quantisation=magnitude("quantisation", value_dim),
     )
     return k, bias, g, stochastic

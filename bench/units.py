@@ -69,6 +69,7 @@ _UNITS: dict[str, tuple[float, Dim]] = {
     "us": (1e-6, TIME),
     "min": (60.0, TIME),
     "h": (3600.0, TIME),
+    "d": (86400.0, TIME),
     "Hz": (1.0, FREQUENCY),
     "kHz": (1e3, FREQUENCY),
     "m": (1.0, LENGTH),
@@ -154,8 +155,8 @@ class _UnitParser:
         if tok is not None and tok[1] == "^":
             self.take()
             kind, value = self.take()
-            if kind != "num":
-                raise UnitError(f"write exponents as plain positive integers in unit {self.text!r}")
+            if kind != "num" or value not in ("1", "2", "3", "4"):
+                raise UnitError(f"write exponents as plain integers from 1 to 4 in unit {self.text!r}")
             exp = Fraction(value)
             factor = factor ** float(exp)
             dim = tuple(d * exp for d in dim)
@@ -188,10 +189,25 @@ class _UnitParser:
 _QUANTITY = re.compile(r"^\s*(?P<num>[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?)\s*(?P<unit>.*?)\s*$")
 
 
+def _finite(value: float, text) -> float:
+    if not math.isfinite(value):
+        raise UnitError(f"expected a finite value, got {text!r}")
+    return value
+
+
+def _plain(number: int | float) -> float:
+    """A YAML number as a float; NaN, infinities and ints beyond float range refused."""
+    try:
+        return _finite(float(number), number)
+    except OverflowError:
+        raise UnitError(f"expected a finite value, got a number of {len(str(abs(number)))} digits") from None
+
+
 def parse_quantity(text: str | float | int | Quantity, expected: Dim) -> Quantity:
     """Read ``"<number> <unit>"`` and convert it to SI.
 
     Plain numbers are accepted only where ``expected`` is dimensionless.
+    NaN, infinities and values beyond float range (``1e400 deg/s``) are refused.
     Raises :class:`UnitError` naming what was expected.
     """
     want = DIMENSION_NAMES.get(expected, "a quantity")
@@ -204,7 +220,7 @@ def parse_quantity(text: str | float | int | Quantity, expected: Dim) -> Quantit
     if isinstance(text, (int, float)):
         if expected != DIMENSIONLESS:
             raise UnitError(f"expected {want} with its unit, got the bare number {text!r}")
-        return Quantity(float(text), DIMENSIONLESS, str(text))
+        return Quantity(_plain(text), DIMENSIONLESS, str(text))
     m = _QUANTITY.match(text)
     if not m:
         raise UnitError(f"expected {want}, got {text!r}")
@@ -218,10 +234,7 @@ def parse_quantity(text: str | float | int | Quantity, expected: Dim) -> Quantit
         factor, dim = _UnitParser(unit).parse()
     if dim != expected:
         raise UnitError(f"expected {want}, got {text!r}")
-    value = number * factor
-    if not math.isfinite(value):
-        raise UnitError(f"expected a finite value, got {text!r}")
-    return Quantity(value, dim, text.strip())
+    return Quantity(_finite(number * factor, text), dim, text.strip())
 
 
 def parse_any(text: str | float | int) -> Quantity:
@@ -229,9 +242,9 @@ def parse_any(text: str | float | int) -> Quantity:
     if isinstance(text, bool) or not isinstance(text, (str, int, float)):
         raise UnitError(f"expected a number or a quantity such as '22.5 deg', got {text!r}")
     if isinstance(text, (int, float)):
-        return Quantity(float(text), DIMENSIONLESS, str(text))
+        return Quantity(_plain(text), DIMENSIONLESS, str(text))
     m = _QUANTITY.match(text)
     if not m:
         raise UnitError(f"expected a number or a quantity such as '22.5 deg', got {text!r}")
     factor, dim = _UnitParser(m.group("unit")).parse() if m.group("unit") else (1.0, DIMENSIONLESS)
-    return Quantity(float(m.group("num")) * factor, dim, text.strip())
+    return Quantity(_finite(float(m.group("num")) * factor, text), dim, text.strip())

@@ -55,3 +55,33 @@ def test_g_is_standard_gravity_not_local():
 def test_parse_any_infers_dimension():
     q = u.parse_any("20 deg/s")
     assert q.dim == u.RATE and q.value == pytest.approx(math.radians(20))
+
+
+@pytest.mark.parametrize(
+    "text, dim",
+    [
+        ("nan deg", u.ANGLE),
+        ("inf s", u.TIME),
+        ("-inf s", u.TIME),
+        ("1e400 deg/s", u.RATE),
+        ("1e308 h", u.TIME),  # finite as written, infinite in SI
+        (float("nan"), u.DIMENSIONLESS),  # YAML .nan
+        (float("inf"), u.DIMENSIONLESS),  # YAML .inf
+        (10**400, u.DIMENSIONLESS),  # a YAML integer beyond float range
+    ],
+)
+def test_non_finite_values_are_refused(text, dim):
+    with pytest.raises(u.UnitError, match="finite|expected"):
+        u.parse_quantity(text, dim)
+
+
+@pytest.mark.parametrize("text", ["1e400 deg", "nan deg", float("nan"), 10**400])
+def test_sweep_values_are_finite_too(text):
+    with pytest.raises(u.UnitError):
+        u.parse_any(text)
+
+
+def test_huge_exponents_are_refused_rather_than_overflowing():
+    with pytest.raises(u.UnitError, match="exponents"):
+        u.parse_quantity("1 h^1000", u.TIME)
+    assert u.parse_quantity("1 d", u.TIME).value == 86400.0
