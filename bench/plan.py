@@ -5,7 +5,13 @@
 acceleration) and reachability, and estimates each step's duration with the
 same motion profiles the simulator uses. Violations are collected, not
 raised, so ``bench plan`` can show them all; ``bench run`` refuses a plan
-that has any. Nothing here touches a device.
+that has any. Warnings are what will probably, not surely, go wrong.
+Nothing here touches a device.
+
+Settle timeouts: a timeout shorter than the settle time, or than the
+time-optimal move at the axis limits plus the settle time, cannot be met by
+any table and is a violation; one shorter than the estimate that adds the
+servo's ringing is a warning (a real servo rings differently).
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from bench.attitude import aligned_axis, solve_attitude
-from bench.procedure import Procedure, StepSpec
+from bench.procedure import BOUNDS_CAP, Procedure, StepSpec
 from bench.station import StationConfig
 from drivers.sim.motion import Servo, duration, plan_move, plan_rate
 
@@ -54,6 +60,7 @@ class PlanStep:
     attitude: str | None = None
     estimated_start: float = 0.0
     estimated_duration: float = 0.0
+    refused: bool = False  # the step has a violation (its command is incomplete or as far as it could be resolved)
 
     def command(self, axis_names: tuple[str, ...]) -> dict:
         """The step's command in SI, JSON-ready (stored with the step)."""
@@ -88,6 +95,7 @@ class Plan:
     steps: tuple[PlanStep, ...]
     violations: tuple[str, ...]
     initial_mounts: dict[str, Rotation] = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
 
     @property
     def estimated_duration(self) -> float:
@@ -108,12 +116,31 @@ def compile_plan(procedure: Procedure, station: StationConfig) -> Plan:
     default_imu = station.imus[0].name
     angles = np.zeros(chain.n)  # targets the table holds; the run starts from the home position
     rates = np.zeros(chain.n)  # rate-mode rates left running by a rate step
+    continuous = [cfg.continuous for cfg in table.axes]
     violations: list[str] = []
+    warnings: list[str] = []
     steps: list[PlanStep] = []
     clock = 0.0
 
     def refuse(spec: StepSpec, text: str) -> None:
         violations.append(f"{spec.where}: step {len(steps)} ({spec.name}): {text}")
+        kw["refused"] = True  # the step being compiled
+
+    def check_timeout(spec: StepSpec, least: float, estimate: float) -> None:
+        """``least``: the move or ramp at the axis limits (s); ``estimate``: with the servo's ringing."""
+        timeout = spec.settle_timeout
+        if timeout is None:
+            return
+        if timeout < spec.settle_time:
+            refuse(spec, f"settle timeout {timeout:g} s is shorter than the settle time {spec.settle_time:g} s; "
+                         "the step can never settle in time")
+        elif timeout < least + spec.settle_time:
+            refuse(spec, f"settle timeout {timeout:g} s is shorter than the motion at the axis limits ({least:.1f} s) "
+                         f"plus the settle time ({spec.settle_time:g} s); no table can settle in time")
+        elif timeout < estimate + spec.settle_time:
+            warnings.append(f"{spec.where}: step {len(steps)} ({spec.name}): settle timeout {timeout:g} s is shorter than "
+                            f"the estimated motion and ringing ({estimate:.1f} s) plus the settle time ({spec.settle_time:g} s); "
+                            "the step will probably time out")
 
     def imu_name(spec: StepSpec, name: str | None) -> str:
         if name is None:
@@ -148,15 +175,16 @@ def compile_plan(procedure: Procedure, station: StationConfig) -> Plan:
                 else:
                     target = solved
                 kw["attitude"] = att.text
-            move = 0.0
-            settle = 0.0
+            move = least = settle = 0.0
             for i, cfg in enumerate(table.axes):
-                # an axis leaving a rate step may stop anywhere: allow a full turn
+                # an axis leaving a rate step may stop anywhere: allow a full turn (but it takes at least its stop)
                 start = target[i] - math.pi if rates[i] else angles[i]
                 pieces = plan_move(start, rates[i], target[i], cfg.rate_limit, cfg.acceleration_limit)
                 move = max(move, duration(pieces))
+                least = max(least, abs(rates[i]) / cfg.acceleration_limit if rates[i] else duration(pieces))
                 if pieces:
                     settle = max(settle, servo.settle_time(cfg.acceleration_limit, spec.settle_tolerance))
+            check_timeout(spec, least, move + settle)
             timeout = spec.settle_timeout if spec.settle_timeout is not None else 2 * (move + settle + spec.settle_time) + SETTLE_MARGIN
             kw.update(targets=tuple(float(x) for x in target), settle_tolerance=spec.settle_tolerance,
                       settle_time=spec.settle_time, settle_timeout=timeout, record=spec.record)
@@ -164,15 +192,17 @@ def compile_plan(procedure: Procedure, station: StationConfig) -> Plan:
             angles, rates = target, np.zeros(chain.n)
         elif spec.kind == "rate":
             axis_index, sign = None, 1.0
+            kw.update(about=spec.about_text, record=spec.record)
             if spec.axis is not None:
                 if spec.axis not in names:
                     refuse(spec, f"the table has no axis {spec.axis!r} (axes: {', '.join(names)})")
                 else:
                     axis_index = names.index(spec.axis)
             else:
-                found = aligned_axis(chain, mounts[imu_name(spec, spec.imu)], angles, spec.about)
+                found = aligned_axis(chain, mounts[imu_name(spec, spec.imu)], angles, spec.about, continuous)
                 if found is None:
-                    refuse(spec, f"no table axis is aligned with IMU axis {spec.about_text} here; position the IMU first")
+                    refuse(spec, f"no table axis is aligned with IMU axis {spec.about_text} here; position the IMU so that one is, "
+                                 "or change the fixture with a prompt step")
                 else:
                     axis_index, sign = found
             estimate = spec.record
@@ -181,7 +211,9 @@ def compile_plan(procedure: Procedure, station: StationConfig) -> Plan:
                 rate = sign * spec.rate
                 acceleration = spec.acceleration if spec.acceleration is not None else cfg.acceleration_limit
                 if cfg.range is not None:
-                    refuse(spec, f"axis {cfg.name} has a limited range and cannot turn continuously")
+                    refuse(spec, f"axis {cfg.name} has a limited range and cannot turn continuously"
+                                 + (f" (the rate is about IMU axis {spec.about_text}: change the fixture so that a continuous axis "
+                                    "carries it)" if spec.about_text else ""))
                 if abs(rate) > cfg.rate_limit:
                     refuse(spec, f"rate {math.degrees(abs(rate)):g} deg/s exceeds axis {cfg.name}'s limit of {math.degrees(cfg.rate_limit):g} deg/s")
                 if acceleration > cfg.acceleration_limit:
@@ -192,8 +224,9 @@ def compile_plan(procedure: Procedure, station: StationConfig) -> Plan:
                         refuse(spec, f"axis {names[i]} is still turning from a rate step; stop it with a position step first")
                 ramp = duration(plan_rate(rates[axis_index], rate, acceleration))
                 settle = servo.rate_settle_time(acceleration, spec.settle_tolerance) if ramp else 0.0
+                check_timeout(spec, ramp, ramp + settle)
                 timeout = spec.settle_timeout if spec.settle_timeout is not None else 2 * (ramp + settle + spec.settle_time) + SETTLE_MARGIN
-                kw.update(rate_axis=cfg.name, rate=rate, acceleration=acceleration, about=spec.about_text,
+                kw.update(rate_axis=cfg.name, rate=rate, acceleration=acceleration,
                           revolutions=spec.revolutions, settle_tolerance=spec.settle_tolerance,
                           settle_time=spec.settle_time, settle_timeout=timeout, record=spec.record)
                 estimate = ramp + settle + spec.settle_time + spec.record
@@ -213,4 +246,10 @@ def compile_plan(procedure: Procedure, station: StationConfig) -> Plan:
                 kw["fixture"] = tuple((n, spec.fixture[1]) for n in affected)
         steps.append(PlanStep(estimated_start=clock, estimated_duration=estimate, **kw))
         clock += estimate
-    return Plan(procedure, station, tuple(steps), tuple(violations), {imu.name: imu.mount for imu in station.imus})
+    limit = procedure.bounds.max_duration
+    if clock > limit:
+        violations.append(f"{procedure.path}: the estimated duration {clock / 3600:.1f} h is longer than "
+                          f"bounds.max_duration = {limit / 3600:g} h (a top-level 'bounds' block may raise it to "
+                          f"{BOUNDS_CAP.max_duration / 3600:g} h)")
+    return Plan(procedure, station, tuple(steps), tuple(violations), {imu.name: imu.mount for imu in station.imus},
+                tuple(warnings))

@@ -176,3 +176,149 @@ def test_estimated_duration_adds_up(station):
         assert b.estimated_start == pytest.approx(a.estimated_start + a.estimated_duration)
     assert plan.estimated_duration == pytest.approx(sum(s.estimated_duration for s in plan.steps))
     assert all(s.estimated_duration > s.record + s.settle_time for s in plan.steps[1:])
+
+
+# -- settle timeouts and the procedure's duration --------------------------------------------------
+
+
+def test_a_settle_timeout_that_cannot_be_met_is_a_violation(write, station):
+    proc = write("p.yaml", """
+        procedure: p
+        steps:
+          - position: {angles: {outer: 0 deg}, settle: {time: 10 s, timeout: 5 s}}
+          - position: {angles: {outer: 180 deg}, settle: {time: 1 s, timeout: 2 s}}
+          - position: {angles: {outer: 0 deg}, settle: {time: 1 s, timeout: 2.6 s}}
+          - rate: {axis: outer, rate: 300 deg/s, acceleration: 10 deg/s^2, settle: {time: 1 s, timeout: 20 s}}
+          - position: {angles: {outer: 0 deg}}
+          - position: {angles: {outer: 180 deg}, settle: {time: 1 s, timeout: 60 s}}
+    """)
+    plan = compile_plan(load_procedure(proc), station)
+    text = "\n".join(plan.violations)
+    assert len(plan.violations) == 3, text
+    assert "step 0 (position outer 0 deg): settle timeout 5 s is shorter than the settle time 10 s" in text
+    # 180 deg at 300 deg/s^2 and 500 deg/s takes 1.55 s at best: with the 1 s settle time, 2 s cannot do
+    assert "step 1 (position outer 180 deg): settle timeout 2 s is shorter than the motion at the axis limits (1.5 s)" in text
+    assert "step 3 (rate 300 deg/s about outer): settle timeout 20 s is shorter than the motion at the axis limits (30.0 s)" in text
+    # 2.6 s beats the ideal move and settle time (2.55 s) but not the estimate with the servo's ringing (2.64 s): a warning
+    assert len(plan.warnings) == 1 and "step 2 " in plan.warnings[0] and "will probably time out" in plan.warnings[0]
+    assert all(re.match(r".*p\.yaml:\d+: step \d ", v) for v in plan.violations + plan.warnings)
+
+
+def test_the_estimated_duration_is_bounded(write, station):
+    body = "steps:\n  - repeat: {count: 8, steps: [{wait: 23 h}]}\n"
+    plan = compile_plan(load_procedure(write("p.yaml", "procedure: p\n" + body)), station)
+    assert len(plan.violations) == 1 and "estimated duration 184.0 h is longer than bounds.max_duration = 168 h" in plan.violations[0]
+    raised = compile_plan(load_procedure(write("q.yaml", "procedure: q\nbounds: {max_duration: 8 d}\n" + body)), station)
+    assert raised.ok
+
+
+# -- non-default tables ------------------------------------------------------------------------------
+
+TURN_TILT = """
+    - {name: turn, axis: +z, range: continuous, rate_limit: 1000 deg/s, acceleration_limit: 500 deg/s^2}
+    - {name: tilt, axis: +x, range: [-180 deg, 180 deg], rate_limit: 100 deg/s, acceleration_limit: 100 deg/s^2}
+"""
+TWO_AXIS_TABLES = {
+    "tilt(+x) outer, turn(+z) inner": TILT_TURN,
+    "turn(+z) outer, tilt(+x) inner": TURN_TILT,
+    "turn(+z) outer, tilt(+y) inner": TURN_TILT.replace("axis: +x", "axis: +y"),
+    "tilt(-y) outer, turn(+z) inner": TILT_TURN.replace("axis: +x", "axis: -y"),
+}
+
+
+def two_axis(station_text, write, table):
+    return load_station(write("station.yaml", with_axes(station_text, TWO_AXIS_TABLES[table].lstrip("\n"))))
+
+
+def reachable(station, mount, up_body) -> bool:
+    """Independent of the solver: which IMU directions a 2-axis chain can bring up.
+    Outer axis vertical: the inner axis must be horizontal to the direction (it
+    alone tilts it up); inner axis vertical at home: every direction (it turns
+    the direction into the plane the outer axis tilts)."""
+    outer, inner = (np.array(a.axis) for a in station.table.axes)
+    if abs(outer[2]) == 1:
+        return abs(np.dot(mount.apply(up_body), inner)) < 1e-9
+    return True
+
+
+@pytest.mark.parametrize("table", TWO_AXIS_TABLES)
+@pytest.mark.parametrize("name", sorted(p.name for p in PROCEDURES.glob("*.yaml")))
+def test_every_shipped_attitude_is_solved_wherever_a_two_axis_table_can_reach_it(station_text, write, table, name):
+    st = two_axis(station_text, write, table)
+    plan = compile_plan(load_procedure(PROCEDURES / name), st)
+    mount = st.imus[0].mount
+    for step, spec in zip(plan.steps, plan.procedure.steps):
+        if step.fixture:
+            mount = step.fixture[0][1]
+        if spec.attitude is None:
+            continue
+        up = spec.attitude.body_to_level().inv().apply([0.0, 0.0, 1.0])
+        assert step.refused != reachable(st, mount, up), (step.name, up)
+        if not step.refused:
+            assert np.allclose(up_in_body(st, step.targets, mount), up, atol=1e-9), step.name
+
+
+def test_the_issue_cases_on_a_turn_outer_tilt_inner_table(station_text, write):
+    st = two_axis(station_text, write, "turn(+z) outer, tilt(+x) inner")
+    proc = write("p.yaml", """
+        procedure: p
+        steps:
+          - position: {attitude: {up: +z, tilt_about: +y, tilt: 0 deg}}
+          - position: {attitude: {up: +z}}
+          - position: {attitude: {up: +z, tilt_about: +y, tilt: 1e-9 rad}}
+          - position: {attitude: {up: +z, tilt_about: +y, tilt: 0.001 deg}}
+          - position: {attitude: {up: +y, tilt_about: +x, tilt: 180 deg}}
+    """)
+    plan = compile_plan(load_procedure(proc), st)
+    assert [s.refused for s in plan.steps] == [False, False, False, True, False], plan.violations
+    assert "tilted 0.001 deg about +y' is not reachable" in plan.violations[0]
+    assert np.allclose(up_in_body(st, plan.steps[4].targets), [0, -1, 0], atol=1e-12)
+
+
+def test_a_free_axis_stays_where_it_is_or_takes_the_turn(station_text, write):
+    """A vertical outer axis sets the azimuth of any reachable attitude; an
+    inner axis along the up direction only that of its own direction."""
+    outer = two_axis(station_text, write, "turn(+z) outer, tilt(+x) inner")
+    inner = two_axis(station_text, write, "tilt(+x) outer, turn(+z) inner")
+    proc = write("p.yaml", """
+        procedure: p
+        steps:
+          - position: {angles: {turn: 40 deg, tilt: 0 deg}}
+          - position: {attitude: {up: +y}}
+          - position: {attitude: {up: +z, turn: 30 deg}}
+          - position: {attitude: {up: -y, turn: -60 deg}}
+    """)
+    for st, reached in ((outer, [True, True, True, True]), (inner, [True, True, True, False])):
+        plan = compile_plan(load_procedure(proc), st)
+        assert [not s.refused for s in plan.steps] == reached, plan.violations
+        for step, spec in zip(plan.steps[2:], plan.procedure.steps[2:]):
+            if not step.refused:
+                want = spec.attitude.body_to_level(spec.attitude.turn)
+                assert (want.inv() * body_to_base(st, step.targets)).magnitude() < 1e-9, step.name
+    assert "'-y up, turned -60 deg' is not reachable on this 2-axis table with this turn" in plan.violations[0]
+    # with the azimuth free, the vertical outer axis keeps its 40 deg
+    assert math.degrees(compile_plan(load_procedure(proc), outer).steps[1].targets[0]) == pytest.approx(40)
+
+
+def test_a_rate_goes_to_the_continuous_axis_when_two_are_aligned(write, station_text):
+    zxz = ("    - {name: outer, axis: +z, range: [-170 deg, 170 deg], rate_limit: 100 deg/s, acceleration_limit: 100 deg/s^2}\n"
+           "    - {name: middle, axis: +x, range: continuous, rate_limit: 500 deg/s, acceleration_limit: 500 deg/s^2}\n"
+           "    - {name: inner, axis: +z, range: continuous, rate_limit: 500 deg/s, acceleration_limit: 500 deg/s^2}\n")
+    st = load_station(write("zxz.yaml", with_axes(station_text, zxz)))
+    proc = write("p.yaml", "procedure: p\nsteps:\n  - position: {attitude: {up: +z}}\n  - rate: {about: +z, rate: 50 deg/s, record: 1 s}\n")
+    plan = compile_plan(load_procedure(proc), st)
+    assert plan.ok, plan.violations
+    assert plan.steps[1].rate_axis == "inner"
+
+
+@pytest.mark.parametrize("axes", [TILT_TURN.lstrip("\n"), ONE_AXIS])
+def test_bench_plan_of_the_calibration_on_other_tables_lists_the_violations(station_text, write, axes, capsys):
+    from bench.cli import main
+
+    path = write("station.yaml", with_axes(station_text, axes))
+    assert main(["plan", str(PROCEDURES / "calibration.yaml"), "--station", str(path)]) == 2
+    out = capsys.readouterr().out
+    assert "about +x: no table axis  [refused: see the violations]" in out or "cannot turn continuously" in out
+    assert "limit violation(s); this procedure will not run on this station" in out
+    rate_lines = [line for line in out.splitlines() if " rate " in line and "rate 20 deg/s about +x" in line]
+    assert rate_lines and all("refused" in line for line in rate_lines)
