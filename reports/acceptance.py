@@ -240,6 +240,10 @@ def _missing_note(limit: Limit, stopped: str | None, expected: set[str], present
 
 def _row(limit: Limit, measured: tuple, limits: Limits, stopped, expected, present) -> Measurement:
     value, sigma, note = measured
+    if value is not None and not math.isfinite(value):
+        value, note = None, "not measured: the analysis gave no finite value"
+    if sigma is not None and not (math.isfinite(sigma) and sigma >= 0):
+        sigma = None
     f = limit.unit_factor
     shown = [None if x is None else x / f for x in (limit.low, limit.high, limit.nominal, limit.tolerance)]
     if value is None:

@@ -63,8 +63,8 @@ def residual_bars(residuals: dict) -> bytes:
         ax.set_yscale("log")
         ax.set_xticks(x, ["x", "y", "z"])
         ax.set_title(f"{name} RMS error over steps ({unit})", fontsize=10)
-        ax.legend(fontsize=8, **OUTSIDE)
         ax.grid(True, axis="y", which="both", alpha=0.3)
+    axes[-1].legend(fontsize=8, **OUTSIDE)  # one legend, beside the last panel: between panels it would cover the next
     return _png(fig)
 
 
