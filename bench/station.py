@@ -249,18 +249,26 @@ def _modbus(node: Node) -> ModbusLink:
     for key in needed:
         if key not in node:
             raise node.error(f"Modbus {transport.upper()} needs {' and '.join(repr(k) for k in needed)}")
+    from drivers.sim.instance import PORT_TOKEN
+
     d = ModbusLink()
+    # `port: virtual-bench`: the user's own running bench simulate, found when connecting
+    virtual = "port" in node and node["port"].value == PORT_TOKEN
+    # unit ids: 1-247 address a slave on a serial line (0 is broadcast); TCP carries any byte
+    unit = int(node["unit"].number(integer=True, minimum=0 if transport == "tcp" else 1,
+                                   maximum=255 if transport == "tcp" else 247)) if "unit" in node else d.unit
     return ModbusLink(
         transport=transport,
         host=node["host"].text() if "host" in node else d.host,
-        port=_whole(node, "port", d.port, minimum=1),
+        port=d.port if virtual or "port" not in node else int(node["port"].number(integer=True, minimum=1, maximum=65535)),
         device=node["device"].text() if "device" in node else "",
         baudrate=_whole(node, "baudrate", d.baudrate, minimum=1),
         parity=node["parity"].choice(("N", "E", "O")) if "parity" in node else d.parity,
-        unit=_whole(node, "unit", d.unit, minimum=0),
+        unit=unit,
         timeout=_positive(node["timeout"], u.TIME) if "timeout" in node else d.timeout,
         watchdog=node["watchdog"].si(u.TIME) if "watchdog" in node else d.watchdog,
         word_order=node["word_order"].choice(WORD_ORDERS) if "word_order" in node else d.word_order,
+        virtual_bench=virtual,
     )
 
 

@@ -1,6 +1,8 @@
-# The virtual bench's station. Start it with `bench simulate` (its defaults match
-# this file: Modbus TCP on 127.0.0.1:5020, IMU pty linked at /tmp/imu-bench-virtual/imu1),
-# then: bench run procedures/quick-calibration.yaml --station stations/virtual-bench.yaml
+# The virtual bench's station. Start it with `bench simulate`, then:
+#   bench run procedures/quick-calibration.yaml --station stations/virtual-bench.yaml
+# `port: virtual-bench` and `virtual-bench://imu1` name your own running bench simulate
+# (its free port and pty, found in your folder when the run connects: docs/virtual-bench.md),
+# so the same file serves every user of the machine and never reaches another user's bench.
 # simulated-3axis served by `bench simulate` over Modbus TCP and STIM300 ptys;
 # the IMUs' true errors stay inside the virtual bench, as a real unit's do.
 station: simulated-3axis-virtual
@@ -35,7 +37,7 @@ table:
   modbus:
     transport: tcp
     host: 127.0.0.1
-    port: 5020
+    port: virtual-bench
     unit: 1
     timeout: 0.5 s
     watchdog: 1 s
@@ -55,7 +57,7 @@ imus:
   - 0 m
   - 0 m
   stim300:
-    port: /tmp/imu-bench-virtual/imu1
+    port: virtual-bench://imu1
     baudrate: 921600
     datagram: '0x93'
     accelerometer_range: 10 g

@@ -1,11 +1,13 @@
-"""End to end through the real protocols: ``bench simulate`` in one process,
-``bench run`` in another talking Modbus TCP to its table and reading STIM300
-datagrams from its pty, in real time; the calibration agrees with the same
-procedure run in-process within the estimates' sigmas."""
+"""End to end through the real protocols, as the README runs them: ``bench
+simulate`` in one process, ``bench run --station stations/virtual-bench.yaml``
+in another talking Modbus TCP to its table and reading STIM300 datagrams
+from its pty, in real time; the calibration agrees with the same procedure
+run in-process within the estimates' sigmas."""
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -19,6 +21,7 @@ from tests.benchmarks.kill_safety import differences, step_data
 
 ROOT = Path(__file__).resolve().parent.parent
 PROCEDURE = ROOT / "procedures" / "quick-calibration.yaml"
+STATION = "stations/virtual-bench.yaml"  # as the README names it, from the checkout
 SEED = 7
 
 
@@ -45,12 +48,13 @@ def _parameters(doc) -> tuple[np.ndarray, np.ndarray]:
 
 
 @pytest.fixture
-def virtual_bench(tmp_path):
-    station = tmp_path / "virtual-station.yaml"
-    sim = subprocess.Popen(
-        [sys.executable, "-m", "bench", "simulate", "--port", "0", "--link-dir", str(tmp_path / "links"),
-         "--write-station", str(station), "--seed", str(SEED)],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+def virtual_bench(tmp_path, monkeypatch):
+    """`bench simulate` with its defaults, in a private runtime folder that the runs (same environment) find."""
+    runtime = tmp_path / "run"
+    runtime.mkdir(mode=0o700)
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(runtime))
+    sim = subprocess.Popen([sys.executable, "-m", "bench", "simulate", "--seed", str(SEED)],
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines = []
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline:
@@ -59,10 +63,12 @@ def virtual_bench(tmp_path):
         if line.startswith("ready") or not line:
             break
     assert lines[-1].startswith("ready"), "".join(lines)
-    yield station
+    assert f"--station {STATION}" in "".join(lines)  # it says which station file finds it
+    yield STATION
     sim.terminate()
     assert sim.wait(10) == 0
     print(sim.stdout.read())  # the emitters' counts, for a failing test's log
+    assert sorted(os.listdir(runtime / "imu-bench")) == ["lock"]  # links and instance.json removed
 
 
 def test_calibration_over_modbus_and_stim300_matches_in_process(virtual_bench, tmp_path):

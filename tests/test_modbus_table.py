@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -78,13 +79,17 @@ def test_little_endian_word_order(station):
             assert np.degrees(last.angle[-1, 1]) == pytest.approx(12.5, abs=1e-4)
         finally:
             table.close()
-        # a host that assumes the wrong order reads nonsense, so the order is a station setting
-        wrong = _table(vb, word_order="big")
-        try:
-            last = _wait_states(wrong, 0.3)[-1]
-            assert abs(np.degrees(last.angle[-1, 1]) - 12.5) > 1
-        finally:
-            wrong.close()
+
+
+@pytest.mark.parametrize("server, station_order", [("little", "big"), ("big", "little")])
+def test_a_word_order_mismatch_is_named_at_connect(station, server, station_order):
+    """Read in the wrong order, limits of 500 deg/s arrive as 2e-41 deg/s and a move never settles:
+    the driver tells the orders apart at connect, from the controller's uptime."""
+    with VirtualBench(station, VirtualBenchOptions(port=0, word_order=server)) as vb:
+        commands = len(vb.station.table.commands)
+        with pytest.raises(DeviceError, match=rf"other word order.*set table.modbus.word_order: {server} in the station"):
+            _table(vb, word_order=station_order)
+        assert len(vb.station.table.commands) == commands  # refused before anything was commanded
 
 
 def test_rejected_commands_are_driver_errors(station, station_text):
@@ -109,8 +114,42 @@ def test_handshake_checks_the_map_and_the_axes(bench, station):
     link = replace(config.link)
     with pytest.raises(DeviceError, match="has 3 axes, the station file names 2"):
         ModbusTable(link, station.table.axes[:2], 100.0, RealClock())
-    with pytest.raises(DeviceError, match=r"cannot connect to the table's Modbus server at tcp://127.0.0.1:1"):
+    with pytest.raises(DeviceError, match=r"cannot connect to the table's Modbus server at tcp://127.0.0.1:1 "
+                                          r"\(nothing serves there: if it is the virtual bench, start `bench simulate` first\)"):
         ModbusTable(replace(link, port=1), station.table.axes, 100.0, RealClock())
+
+
+def test_only_a_loopback_or_virtual_address_suggests_bench_simulate():
+    assert ModbusLink(host="localhost").might_be_the_virtual_bench() and ModbusLink(host="::1").might_be_the_virtual_bench()
+    assert not ModbusLink(host="192.168.1.20").might_be_the_virtual_bench()
+    assert not ModbusLink(host="plc.lab.example").might_be_the_virtual_bench()
+    assert ModbusLink(transport="rtu", device="virtual-bench://table-rtu").might_be_the_virtual_bench()
+    assert not ModbusLink(transport="rtu", device="/dev/ttyUSB1").might_be_the_virtual_bench()
+
+
+@pytest.mark.parametrize("transport, match", [
+    ("tcp", r"Modbus exception 11 \(gateway target failed to respond\): no device answers there as unit 7; "
+            r"check the station's table.modbus.unit"),
+    ("rtu", r"did not answer .* within 0.5 s.*is 7, the station's table.modbus.unit, its id\?"),
+])
+def test_another_unit_id_is_named(bench, transport, match):
+    """The controller answers its own unit id only: over TCP others get exception 11 (as from a gateway),
+    over RTU silence (a slave on a shared line never answers another address)."""
+    with pytest.raises(DeviceError, match=match):
+        _table(bench, transport, unit=7)
+
+
+def test_not_ready_names_the_faulted_axis(station):
+    with VirtualBench(station, VirtualBenchOptions(port=0)) as vb:
+        table = _table(vb)
+        try:
+            vb.table_fault("middle")
+            with pytest.raises(DeviceError, match=r"rejected GO on axis outer: NOT_READY "
+                                                  r"\(axis middle reports FAULT \(fault code 1, DRIVE\)\)"):
+                table.move_to({"outer": math.radians(10)})
+            table.stop()  # a stop is always accepted
+        finally:
+            table.close()
 
 
 def test_exception_response_names_the_request(bench):
@@ -183,3 +222,28 @@ def test_lost_connection_is_a_driver_error(station):
 def test_link_defaults_are_documented():
     link = ModbusLink()
     assert (link.port, link.unit, link.word_order, link.watchdog) == (502, 1, "big", 1.0)
+
+
+SHIPPED = Path(__file__).resolve().parent.parent / "stations" / "virtual-bench.yaml"
+
+
+@pytest.mark.parametrize("find, replace_with, message", [
+    ("    unit: 1\n", "    unit: 256\n", r"table.modbus.unit: expected a value of at most 255, got 256"),
+    ("    port: virtual-bench\n", "    port: 70000\n", r"table.modbus.port: expected a value of at most 65535, got 70000"),
+    ("    port: virtual-bench\n", "    port: virtual\n", r"table.modbus.port: expected a whole number, got 'virtual'"),
+    ("    transport: tcp\n    host: 127.0.0.1\n    port: virtual-bench\n    unit: 1\n",
+     "    transport: rtu\n    device: /dev/ttyUSB1\n    unit: 0\n", r"table.modbus.unit: expected a value of at least 1, got 0"),
+])
+def test_station_link_numbers_are_checked(find, replace_with, message):
+    from bench.errors import ConfigError
+
+    text = SHIPPED.read_text()
+    assert find in text
+    with pytest.raises(ConfigError, match=message):
+        parse_station(load_text(text.replace(find, replace_with), "st.yaml"), text, "st.yaml")
+
+
+def test_a_station_port_number_is_not_the_virtual_bench():
+    text = SHIPPED.read_text().replace("    port: virtual-bench\n", "    port: 5020\n")
+    link = parse_station(load_text(text, "st.yaml"), text, "st.yaml").table.link
+    assert (link.port, link.virtual_bench, link.address) == (5020, False, "tcp://127.0.0.1:5020")

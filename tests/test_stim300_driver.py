@@ -163,5 +163,42 @@ def test_wrong_datagram_type_is_named(emitter):
 
 
 def test_missing_port_is_a_clear_error():
-    with pytest.raises(DeviceError, match=r"IMU imu1: cannot open serial port '/dev/does-not-exist'"):
+    with pytest.raises(DeviceError, match=r"IMU imu1: cannot open serial port '/dev/does-not-exist'") as error:
         Stim300("imu1", "SN1", 1000.0, Stim300Link(port="/dev/does-not-exist"), RealClock())
+    assert "bench simulate" not in str(error.value)  # a real port: no virtual-bench hint
+
+
+@pytest.mark.parametrize("unit_sends_crlf", [True, False])
+def test_a_termination_mismatch_is_named(station, unit_sends_crlf):
+    """CR LF read with termination: false decodes (CR LF is outside the CRC) with a resync per
+    datagram: the driver says so; the opposite finds no datagram and says which setting is wrong."""
+    config = replace(station, imus=tuple(replace(i, sample_rate_hz=1000.0) for i in station.imus))
+    clock = RealClock()
+    sim = build_station(config, 0, clock)
+    e = Stim300Emitter(sim.imus["imu1"], 0x93, threading.Lock(), termination=unit_sends_crlf)
+    e.start()
+    imu = Stim300("imu1", "SN1", 1000.0, Stim300Link(port=e.path, termination=not unit_sends_crlf), clock)
+    imu.start()
+    expected = (r"0x93 datagrams are each followed by CR LF, and the station says termination: false; set termination: true"
+                if unit_sends_crlf else
+                r"no valid 0x93 datagram with CR LF; the unit sends 0x93 datagrams without CR LF: set termination: false")
+    try:
+        deadline = time.monotonic() + 5
+        with pytest.raises(DeviceError, match=expected):
+            while time.monotonic() < deadline:
+                imu.read()
+                time.sleep(0.05)
+    finally:
+        imu.close()
+        e.close()
+
+
+def test_a_missing_virtual_bench_port_suggests_bench_simulate(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    with pytest.raises(DeviceError, match=r"cannot open serial port 'virtual-bench://imu1': no bench simulate of yours "
+                                          r"is running: start `bench simulate`"):
+        Stim300("imu1", "SN1", 1000.0, Stim300Link(port="virtual-bench://imu1"), RealClock())
+    link = str(tmp_path / "imu-bench" / "imu1")  # a link a --write-station file names, its bench gone
+    with pytest.raises(DeviceError, match=r"cannot open serial port .*\(if it is the virtual bench's, "
+                                          r"start `bench simulate` first\)"):
+        Stim300("imu1", "SN1", 1000.0, Stim300Link(port=link), RealClock())

@@ -161,6 +161,50 @@ def test_garbage_and_torn_datagrams_resynchronise():
     assert parser.counters.unsynced_bytes == L - 7
 
 
+def _feed_in_pieces(lay, stream, size):
+    parser = f.StreamParser(lay)
+    counters = [parser.feed(stream[i:i + size])[0].counter for i in range(0, len(stream), size)]
+    return parser, np.concatenate(counters)
+
+
+def test_losses_of_sync_are_counted_the_same_whatever_the_read_size():
+    """One 2000-byte garbage burst is one loss of sync, read whole or in 9-byte pieces; so is a torn
+    datagram, and a stream that ends in garbage: the same bytes in every piece size give the same counts."""
+    lay, rows = _stream(60)
+    L = lay.length
+    data = rows.tobytes()
+    burst = np.random.default_rng(4).integers(0, 256, 2000, dtype=np.uint8)
+    burst[::50] = lay.ident  # plenty of false starts
+    corrupted = bytearray(data[30 * L:31 * L])
+    corrupted[7] ^= 0x55
+    tail = burst[:900].tobytes()
+    stream = (data[:10 * L] + burst.tobytes() + data[10 * L:20 * L + 5] + b"xyz" + data[20 * L + 5:30 * L]
+              + bytes(corrupted) + data[31 * L:] + tail)
+    whole = f.StreamParser(lay)
+    whole.feed(stream)
+    assert whole.counters == f.LinkCounters(datagrams=58, crc_errors=1, resyncs=3,
+                                            garbage_bytes=2000 + (L + 3) + (900 - (L - 1)), unsynced_bytes=0)
+    for size in range(1, 65):
+        parser, counter = _feed_in_pieces(lay, stream, size)
+        assert parser.counters == whole.counters, f"read in pieces of {size} bytes"
+        assert np.array_equal(counter, [i for i in range(60) if i not in (20, 30)])
+    burst_only = data[:10 * L] + burst.tobytes() + data[10 * L:]
+    for size in (len(burst_only), 9):
+        parser, _ = _feed_in_pieces(lay, burst_only, size)
+        assert (parser.counters.resyncs, parser.counters.garbage_bytes) == (1, 2000)
+
+
+def test_a_terminated_stream_read_unterminated_shows_its_cr_lf():
+    lay = f.layout(0x93, termination=True)
+    rows = f.encode(lay, np.arange(20), np.zeros(20), _values(20, np.random.default_rng(0)))
+    parser = f.StreamParser(f.layout(0x93))
+    d, _ = parser.feed(rows.tobytes())
+    assert len(d) == 20 and parser.crlf_gaps == 19 and parser.counters.resyncs == 19  # what the driver refuses
+    plain = f.StreamParser(f.layout(0x93))
+    plain.feed(f.encode(f.layout(0x93), np.arange(20), np.zeros(20), _values(20, np.random.default_rng(0))).tobytes())
+    assert plain.crlf_gaps == 0
+
+
 def test_termination_is_checked():
     lay = f.layout(0x93, termination=True)
     rows = f.encode(lay, np.arange(5), np.zeros(5), _values(5, np.random.default_rng(0)))

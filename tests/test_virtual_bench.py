@@ -5,19 +5,22 @@ data kept (silence, table fault, stall, lost Modbus)."""
 
 from __future__ import annotations
 
+import os
 import threading
 import time
+from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
 
+from bench.errors import BenchError, DeviceError
 from bench.operator import AutoOperator
 from bench.plan import compile_plan
 from bench.procedure import load_procedure
 from bench.runner import run_plan
 from bench.runstore import RunReader
-from bench.station import parse_station
+from bench.station import load_station, parse_station
 from bench.yamlfile import load_text
 from drivers.sim.virtual_bench import VirtualBench, VirtualBenchOptions
 
@@ -126,7 +129,107 @@ def test_lost_modbus_aborts_and_the_watchdog_stops_the_table(virtual, write, tmp
 
 
 def test_a_taken_port_is_a_clear_error(virtual, station):
-    from bench.errors import BenchError
-
     with pytest.raises(BenchError, match=rf"cannot serve Modbus on 127.0.0.1:{virtual.tcp_port}: .*--port 0 picks a free one"):
         VirtualBench(station, VirtualBenchOptions(port=virtual.tcp_port)).start()
+
+
+# -- one virtual bench per user and folder ----------------------------------------------------------
+
+SHIPPED = Path(__file__).resolve().parent.parent / "stations" / "virtual-bench.yaml"
+
+
+@pytest.fixture
+def own_folder(tmp_path, monkeypatch):
+    """This user's virtual-bench folder, under a private XDG_RUNTIME_DIR."""
+    from drivers.sim.instance import user_folder
+
+    (tmp_path / "run").mkdir(mode=0o700)
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path / "run"))
+    return user_folder()
+
+
+def test_the_shipped_station_finds_the_users_own_bench(station, own_folder):
+    """stations/virtual-bench.yaml names no port or pty: `virtual-bench` resolves, when the drivers connect,
+    to the bench this user runs (any free port), and to nothing when it does not run."""
+    from bench.clock import RealClock
+    from drivers.imu.stim300 import Stim300
+    from drivers.table.modbus import ModbusTable
+
+    config = load_station(SHIPPED)
+    assert config.table.link.virtual_bench and config.table.link.address == "tcp://127.0.0.1:virtual-bench"
+    assert config.imus[0].link.port == "virtual-bench://imu1"
+    with VirtualBench(station, VirtualBenchOptions(link_dir=str(own_folder))) as vb:
+        assert SHIPPED.read_text().endswith(vb.station_text())  # the file is what the default bench serves
+        table = ModbusTable(config.table.link, config.table.axes, 100.0, RealClock())
+        imu = Stim300("imu1", "SIM-0001", 1000.0, config.imus[0].link, RealClock())
+        try:
+            assert table.link.port == vb.tcp_port
+            imu.start()
+            time.sleep(0.3)
+            assert len(imu.read()) > 100
+        finally:
+            imu.close()
+            table.close()
+    with pytest.raises(DeviceError, match=r"table's Modbus server at tcp://127.0.0.1:virtual-bench: no bench simulate "
+                                          r"of yours is running .*start `bench simulate`"):
+        ModbusTable(config.table.link, config.table.axes, 100.0, RealClock())
+    with pytest.raises(DeviceError, match=r"IMU imu1: cannot open serial port 'virtual-bench://imu1': no bench simulate"):
+        Stim300("imu1", "SIM-0001", 1000.0, config.imus[0].link, RealClock())
+
+
+def test_another_users_bench_is_never_reached(station, tmp_path, own_folder, monkeypatch):
+    """A bench running from someone else's folder is invisible to this user's station, even on loopback."""
+    from drivers.sim.instance import resolve_port
+
+    other = tmp_path / "other-user" / "imu-bench"
+    with VirtualBench(station, VirtualBenchOptions(link_dir=str(other))):
+        with pytest.raises(DeviceError, match="no bench simulate of yours is running"):
+            resolve_port()
+
+
+def test_a_folder_serves_one_bench_and_its_links_go_with_it(station, own_folder):
+    with VirtualBench(station, VirtualBenchOptions(link_dir=str(own_folder))) as vb:
+        link = own_folder / "imu1"
+        assert os.readlink(link) == vb.emitters["imu1"].path and oct(own_folder.stat().st_mode & 0o777) == "0o700"
+        with pytest.raises(BenchError, match=rf"another bench simulate \(pid {os.getpid()}\) is serving {own_folder}"):
+            VirtualBench(station, VirtualBenchOptions(link_dir=str(own_folder))).start()
+        assert os.readlink(link) == vb.emitters["imu1"].path  # the refused one took nothing away
+    assert not link.is_symlink() and not (own_folder / "instance.json").exists()
+
+
+def test_a_folder_others_can_write_to_is_refused(station, tmp_path):
+    folder = tmp_path / "shared"
+    folder.mkdir()
+    folder.chmod(0o777)
+    with pytest.raises(BenchError, match=r"other users can write to it \(mode 777\)"):
+        VirtualBench(station, VirtualBenchOptions(link_dir=str(folder))).start()
+    if os.getuid() == 0:  # only root can give a folder away to test the owner check
+        os.chown(folder, 4242, -1)
+        folder.chmod(0o700)
+        with pytest.raises(BenchError, match=r"belongs to user id 4242"):
+            VirtualBench(station, VirtualBenchOptions(link_dir=str(folder))).start()
+
+
+@pytest.mark.parametrize("signal_name", ["SIGTERM", "SIGHUP"])
+def test_bench_simulate_removes_its_links_when_killed(tmp_path, signal_name):
+    import signal
+    import subprocess
+    import sys
+
+    links = tmp_path / "links"
+    sim = subprocess.Popen([sys.executable, "-m", "bench", "simulate", "--link-dir", str(links)],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        out = []
+        for line in sim.stdout:
+            out.append(line)
+            if line.startswith("ready"):
+                break
+        assert (links / "imu1").is_symlink(), "".join(out)
+        assert "Modbus TCP 127.0.0.1:5020" not in "".join(out)  # no well-known port shared by every user
+        sim.send_signal(getattr(signal, signal_name))
+        assert sim.wait(10) == 0
+    finally:
+        sim.kill()
+        sim.wait()
+    assert sorted(p.name for p in links.iterdir()) == ["lock"]

@@ -27,6 +27,7 @@ import numpy as np
 from bench.errors import DeviceError
 from drivers.imu import stim300_format as fmt
 from drivers.imu.protocol import ImuSamples
+from drivers.sim import instance
 
 log = logging.getLogger("bench")
 
@@ -35,11 +36,14 @@ OFFSET_WINDOW = 10.0  # s of arrivals the time offset is the minimum over
 OFFSET_SLEW = 0.1  # the offset changes by at most this fraction of a sample period per sample
 G = 9.80665  # m/s^2 per g, the STIM300's own definition
 IDENTIFY_AFTER = 8192  # bytes received without one good datagram before the stream is examined
+CRLF_EVIDENCE = 8  # datagrams followed by CR LF, with termination off, before the station is called wrong
 
 
 @dataclass(frozen=True)
 class Stim300Link:
-    """Serial settings. ``datagram`` the configured normal-mode identifier,
+    """Serial settings. ``port`` a device, pyserial URL or
+    ``virtual-bench://NAME`` (the pty the user's running ``bench simulate``
+    serves as NAME); ``datagram`` the configured normal-mode identifier,
     ``termination`` whether CR LF follows each datagram,
     ``accelerometer_range`` in g (5, 10, 30, 80), ``counter_step`` how much
     the counter advances per datagram."""
@@ -71,9 +75,13 @@ class Stim300:
         self.clock = clock
         self.layout = fmt.layout(link.datagram, link.termination)
         try:
-            self.port = serial.serial_for_url(link.port, baudrate=link.baudrate, timeout=READ_TIMEOUT)
+            self.port = serial.serial_for_url(instance.resolve_device(link.port), baudrate=link.baudrate, timeout=READ_TIMEOUT)
+        except DeviceError as exc:  # a virtual-bench:// port and no virtual bench
+            raise DeviceError(f"IMU {name}: cannot open serial port {link.port!r}: {exc}") from None
         except (serial.SerialException, ValueError, OSError) as exc:
-            raise DeviceError(f"IMU {name}: cannot open serial port {link.port!r}: {exc}") from exc
+            hint = (" (if it is the virtual bench's, start `bench simulate` first)"
+                    if instance.is_virtual_device(link.port) else "")
+            raise DeviceError(f"IMU {name}: cannot open serial port {link.port!r}: {exc}{hint}") from exc
         self._lock = threading.Lock()
         self._blocks: list[ImuSamples] = []
         self._thread: threading.Thread | None = None
@@ -112,6 +120,11 @@ class Stim300:
             if self._bytes >= IDENTIFY_AFTER and self.parser.counters.datagrams == 0:
                 raise DeviceError(self._identify())
             return ImuSamples.empty()
+        crlf = self.parser.crlf_gaps
+        if not self.link.termination and crlf >= CRLF_EVIDENCE and 2 * crlf >= self.parser.counters.datagrams:
+            raise DeviceError(
+                f"IMU {self.name} on {self.link.port!r}: its 0x{self.link.datagram:02X} datagrams are each followed by "
+                "CR LF, and the station says termination: false; set termination: true in its stim300 block")
         if len(blocks) == 1:
             return blocks[0]
         return ImuSamples(*(np.concatenate([getattr(b, f) for b in blocks]) for f in ImuSamples.__dataclass_fields__))
@@ -195,13 +208,19 @@ class Stim300:
 
     def _identify(self) -> str:
         """Why no datagram came: another configured datagram type, or no datagrams at all."""
-        found = []
+        found = {}  # ident -> termination; a terminated stream also parses unterminated, so that is tried second
         for ident in fmt.IDENTIFIERS:
-            for termination in (False, True):
-                p = fmt.StreamParser(fmt.layout(ident, termination))
-                if len(p.feed(self._tail)[0]) >= 3:
-                    found.append(f"0x{ident:02X}" + (" with CR LF" if termination else ""))
-        where = f"IMU {self.name} on {self.link.port!r}: {self._bytes} bytes received and no valid 0x{self.link.datagram:02X} datagram"
+            for termination in (True, False):
+                if len(fmt.StreamParser(fmt.layout(ident, termination)).feed(self._tail)[0]) >= 3:
+                    found[ident] = termination
+                    break
+        configured = f"0x{self.link.datagram:02X} datagram" + (" with CR LF" if self.link.termination else "")
+        where = f"IMU {self.name} on {self.link.port!r}: {self._bytes} bytes received and no valid {configured}"
+        if self.link.datagram in found:  # the right datagram, the other termination
+            crlf = found[self.link.datagram]
+            return (f"{where}; the unit sends 0x{self.link.datagram:02X} datagrams {'with' if crlf else 'without'} CR LF: "
+                    f"set termination: {'true' if crlf else 'false'} in the station's stim300 block")
         if found:
-            return f"{where}; the stream holds {', '.join(found)} datagrams: set the station's datagram (and termination) to match the unit"
+            held = ", ".join(f"0x{i:02X}" + (" with CR LF" if t else "") for i, t in found.items())
+            return f"{where}; the stream holds {held} datagrams: set the station's datagram (and termination) to match the unit"
         return f"{where}, nor any other STIM300 datagram: check the baud rate ({self.link.baudrate}) and the wiring"

@@ -15,7 +15,7 @@ are decoded to the datasheet's units: deg/s, g, degC, V, us.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -254,13 +254,17 @@ def encode(lay: Layout, counter: np.ndarray, latency_us: np.ndarray, values: dic
 
 @dataclass
 class LinkCounters:
-    """What the parser saw on the link, cumulative.
+    """What the parser saw on the link, cumulative, counted by stream position
+    so that the counts do not depend on how the stream was read.
 
-    ``datagrams`` accepted; ``crc_errors`` datagram-sized stretches between
-    good datagrams that failed their check (a corrupted datagram); ``resyncs``
-    other stretches of bytes that were not datagrams (torn or foreign data),
-    ``garbage_bytes`` their length; ``unsynced_bytes`` skipped before the
-    first good datagram (joining a stream mid-datagram is not an error)."""
+    ``datagrams`` accepted. Each stretch of bytes between two good datagrams
+    is one event: a whole number of datagram lengths is that many corrupted
+    datagrams (``crc_errors``); any other length is one loss of sync
+    (``resyncs``, however many reads it spanned), ``garbage_bytes`` their
+    total length. ``unsynced_bytes`` came before the first good datagram
+    (joining a stream mid-datagram is not an error). A stretch still running
+    is counted once it is longer than the parser's carry, with the bytes
+    that can no longer start a datagram."""
 
     datagrams: int = 0
     crc_errors: int = 0
@@ -273,21 +277,41 @@ class StreamParser:
     """Finds ``lay``'s datagrams in a byte stream fed in arbitrary pieces.
 
     Every position holding the identifier is a candidate; candidates' CRCs are
-    checked in one vectorised pass and only datagrams whose CRC (and CR LF,
-    when configured) match are returned, so no sample with a bad CRC comes
-    out. Bytes after the last good datagram are kept, up to ``carry``
-    datagram lengths, so a datagram split across pieces is found whole and a
-    corrupted one is told from lost framing.
+    checked in one vectorised pass, each once (its bytes cannot change), and
+    only datagrams whose CRC (and CR LF, when configured) match are returned,
+    so no sample with a bad CRC comes out. Bytes after the last good datagram
+    are kept, up to ``carry`` datagram lengths, so a datagram split across
+    pieces is found whole and a corrupted one is told from lost framing. ``crlf_gaps`` counts stretches
+    between datagrams that are exactly CR LF: a unit that terminates its
+    datagrams, read as if it did not.
     """
 
     def __init__(self, lay: Layout, accel_range_g: int = 10, carry: int = 8):
         self.layout = lay
         self.accel_range_g = accel_range_g
-        self.counters = LinkCounters()
+        self.crlf_gaps = 0
+        self._counts = LinkCounters()
         self._buffer = np.empty(0, np.uint8)
         self._offset = 0  # stream position of _buffer[0]
+        self._fed = 0  # stream position after the last byte fed
+        self._last_end: int | None = None  # stream position after the last good datagram
+        self._unchecked = 0  # stream position of the first candidate start not yet checked
         self._max_carry = carry * lay.length
-        self._synced = False
+        self._none = decode(lay, np.empty((0, lay.length), np.uint8), accel_range_g)
+
+    @property
+    def counters(self) -> LinkCounters:
+        """The counts so far, the stretch still without a datagram included."""
+        c = replace(self._counts)
+        running = self._fed - (self._last_end or 0)
+        if running > self._max_carry:
+            certain = running - (self.layout.length - 1)  # bytes too far back to start a datagram still
+            if self._last_end is None:
+                c.unsynced_bytes += certain
+            else:
+                c.resyncs += 1
+                c.garbage_bytes += certain
+        return c
 
     def feed(self, data: bytes) -> tuple[Datagrams, np.ndarray]:
         """Add bytes; returns the complete good datagrams found and the stream
@@ -295,7 +319,11 @@ class StreamParser:
         lay = self.layout
         L = lay.length
         buf = np.concatenate([self._buffer, np.frombuffer(data, np.uint8)]) if len(self._buffer) else np.frombuffer(data, np.uint8)
-        starts = np.flatnonzero(buf[:max(len(buf) - L + 1, 0)] == lay.ident)
+        self._fed += len(data)
+        first = max(self._unchecked - self._offset, 0)
+        last = len(buf) - L + 1  # the last start with a whole datagram's bytes
+        starts = np.flatnonzero(buf[first:max(last, first)] == lay.ident) + first
+        self._unchecked = max(self._unchecked, self._offset + last)
         if len(starts):
             rows = np.lib.stride_tricks.sliding_window_view(buf, L)[starts]
             expected = (rows[:, lay.pre_crc].astype(np.uint32) << 24 | rows[:, lay.pre_crc + 1].astype(np.uint32) << 16
@@ -307,39 +335,35 @@ class StreamParser:
             if len(starts) > 1:  # a false match overlapping a true datagram: odds 2^-32 per candidate
                 keep = np.concatenate([[True], np.diff(starts) >= L])
                 starts, rows = starts[keep], rows[keep]
-        else:
-            rows = np.empty((0, L), np.uint8)
         end = 0
         if len(starts):
-            gaps = starts - np.concatenate([[0], starts[:-1] + L])
-            self._count_gaps(gaps)
+            self._count_gaps(buf, starts)
             end = int(starts[-1]) + L
-        rest = len(buf) - end
-        if rest > self._max_carry:
-            skipped = len(buf) - (L - 1) - end
-            self._count_skipped(skipped)
-            end += skipped
+        if len(buf) - end > self._max_carry:  # keep only what may still begin a datagram
+            end = len(buf) - (L - 1)
         self._buffer = buf[end:].copy()
         positions = self._offset + starts + L
         self._offset += end
-        self.counters.datagrams += len(starts)
+        self._counts.datagrams += len(starts)
+        if not len(starts):
+            return self._none, positions
         return decode(lay, np.ascontiguousarray(rows), self.accel_range_g), positions
 
-    def _count_gaps(self, gaps: np.ndarray) -> None:
-        if not self._synced:
-            self.counters.unsynced_bytes += int(gaps[0])
-            gaps = gaps[1:]
-            self._synced = True
-        gaps = gaps[gaps > 0]
+    def _count_gaps(self, buf: np.ndarray, starts: np.ndarray) -> None:
+        """Count the stretches before each good datagram at ``starts`` (indices in ``buf``)."""
         L = self.layout.length
-        aligned = gaps % L == 0
-        self.counters.crc_errors += int(gaps[aligned].sum() // L)
-        self.counters.resyncs += int((~aligned).sum())
-        self.counters.garbage_bytes += int(gaps[~aligned].sum())
-
-    def _count_skipped(self, n: int) -> None:
-        if self._synced:
-            self.counters.resyncs += 1
-            self.counters.garbage_bytes += n
+        begin = starts + self._offset  # stream positions
+        if self._last_end is None:
+            self._counts.unsynced_bytes += int(begin[0])
+            previous = np.concatenate([[begin[0]], begin[:-1] + L])
         else:
-            self.counters.unsynced_bytes += n
+            previous = np.concatenate([[self._last_end], begin[:-1] + L])
+        self._last_end = int(begin[-1]) + L
+        gaps = begin - previous
+        aligned = gaps % L == 0
+        self._counts.crc_errors += int(gaps[aligned].sum() // L)
+        torn = gaps[~aligned]
+        self._counts.resyncs += len(torn)
+        self._counts.garbage_bytes += int(torn.sum())
+        two = previous[gaps == 2] - self._offset  # a 2-byte stretch is never cut off: it lies in buf
+        self.crlf_gaps += int(((buf[two] == 0x0D) & (buf[two + 1] == 0x0A)).sum())

@@ -21,11 +21,13 @@ import numpy as np
 
 from drivers.table import modbus_map as mm
 from drivers.table.protocol import AxisFlag
-from drivers.table.simulated import SimulatedTable
+from drivers.table.simulated import CommandRefused, SimulatedTable
 
 logging.getLogger("pymodbus").setLevel(logging.CRITICAL)  # its per-request debug lines are not ours to show
 
 WATCHDOG_POLL = 0.02  # s between watchdog checks
+_REFUSALS = {"not_ready": mm.Result.NOT_READY, "range": mm.Result.OUT_OF_RANGE, "limit": mm.Result.OVER_LIMIT,
+             "continuous": mm.Result.NOT_CONTINUOUS}
 
 
 class TableController:
@@ -33,6 +35,9 @@ class TableController:
 
     ``lock`` serialises access to the shared simulated world with the IMU
     emitters. ``word_order`` is the float32 register order (``big``/``little``).
+    Per axis it keeps the mode the axis is in (changed by executed commands
+    only), its latched fault code and its watchdog trip; the rules the map
+    leaves to the controller are those of ``docs/modbus-register-map.md``.
     """
 
     def __init__(self, table: SimulatedTable, lock: threading.Lock, word_order: str = "big"):
@@ -43,13 +48,18 @@ class TableController:
         self.holding = [0] * mm.input_count(self.n_axes)
         self.acks = [(0, mm.Result.ACCEPTED)] * self.n_axes
         self.enabled = [True] * self.n_axes
+        self.modes = [mm.Mode.IDLE] * self.n_axes
         self.fault_codes = [mm.FaultCode.NONE] * self.n_axes
+        self.tripped = [False] * self.n_axes  # watchdog trip, cleared by each axis' own RESET
         self.stalled: set[int] = set()
-        self.watchdog_tripped = False
         self._heartbeat_at = time.monotonic()
         self._t0 = time.monotonic()
         self.muted = threading.Event()  # set: the server receives requests and answers none
         self.requests = 0
+
+    @property
+    def watchdog_tripped(self) -> bool:
+        return any(self.tripped)
 
     # -- pymodbus' hook ---------------------------------------------------------------------------
     async def action(self, function_code, start_address, address, count, registers, set_values):
@@ -81,58 +91,66 @@ class TableController:
         return mm.registers_float(self.holding[a:a + 2], self.word_order)
 
     def _execute(self, i: int) -> mm.Result:
-        def h(offset: int) -> int:
-            return self.holding[mm.axis_address(i, offset)]
-
         name = self.table.axis_names[i]
-        cfg = self.table.config.axes[i]
         try:
-            command = mm.Command(h(mm.AxisHolding.COMMAND))
+            command = mm.Command(self.holding[mm.axis_address(i, mm.AxisHolding.COMMAND)])
         except ValueError:
             return mm.Result.BAD_COMMAND
         with self.lock:
             if command == mm.Command.STOP:
-                self.table.stop((name,))
-                return mm.Result.ACCEPTED
-            if command == mm.Command.RESET:
-                self.table.clear_faults()
-                self.fault_codes = [mm.FaultCode.NONE] * self.n_axes
-                self.watchdog_tripped = False
+                self._stop(i)
+            elif command == mm.Command.RESET:  # this axis only: a fault elsewhere needs its own RESET
+                self.table.clear_faults((name,))
+                self.fault_codes[i] = mm.FaultCode.NONE
+                self.tripped[i] = False
                 self._heartbeat_at = time.monotonic()
-                return mm.Result.ACCEPTED
-            if command in (mm.Command.ENABLE, mm.Command.DISABLE):
+            elif command in (mm.Command.ENABLE, mm.Command.DISABLE):
                 if command == mm.Command.DISABLE:
-                    self.table.stop((name,))
+                    self._stop(i)
                 self.enabled[i] = command == mm.Command.ENABLE
-                return mm.Result.ACCEPTED
-            if not self.enabled[i] or self.watchdog_tripped or self.fault_codes[i]:
-                return mm.Result.NOT_READY
-            try:
-                mode = mm.Mode(h(mm.AxisHolding.MODE))
-            except ValueError:
-                return mm.Result.BAD_COMMAND
-            accel = math.radians(self._float(i, mm.AxisHolding.ACCELERATION))
-            if mode == mm.Mode.IDLE:
-                self.table.stop((name,))
-                return mm.Result.ACCEPTED
-            if mode == mm.Mode.POSITION:
-                target = math.radians(self._float(i, mm.AxisHolding.TARGET_ANGLE))
-                slew = math.radians(self._float(i, mm.AxisHolding.RATE_LIMIT))
-                if cfg.range is not None and not cfg.range[0] <= target <= cfg.range[1]:
-                    return mm.Result.OUT_OF_RANGE
-                if not (0 < slew <= cfg.rate_limit * (1 + 1e-6) and 0 < accel <= cfg.acceleration_limit * (1 + 1e-6)):
-                    return mm.Result.OVER_LIMIT
-                if i not in self.stalled:
-                    self.table.move_to({name: target}, slew, accel)
-                return mm.Result.ACCEPTED
-            rate = math.radians(self._float(i, mm.AxisHolding.TARGET_RATE))
-            if cfg.range is not None:
-                return mm.Result.NOT_CONTINUOUS
-            if not (abs(rate) <= cfg.rate_limit * (1 + 1e-6) and 0 < accel <= cfg.acceleration_limit * (1 + 1e-6)):
-                return mm.Result.OVER_LIMIT
-            if i not in self.stalled:
-                self.table.set_rate(name, rate, accel)
+            else:
+                return self._go(i)
+        return mm.Result.ACCEPTED
+
+    def _stop(self, i: int) -> None:
+        self.table.stop((self.table.axis_names[i],))
+        self.modes[i] = mm.Mode.IDLE
+
+    def _go(self, i: int) -> mm.Result:
+        """GO with axis ``i``'s block; every float is checked before anything moves."""
+        name = self.table.axis_names[i]
+        # one latched fault or watchdog trip anywhere stops the whole table moving
+        if not self.enabled[i] or self.watchdog_tripped or any(self.fault_codes):
+            return mm.Result.NOT_READY
+        try:
+            mode = mm.Mode(self.holding[mm.axis_address(i, mm.AxisHolding.MODE)])
+        except ValueError:
+            return mm.Result.BAD_COMMAND
+        angle, rate, slew, accel = (self._float(i, offset) for offset in (
+            mm.AxisHolding.TARGET_ANGLE, mm.AxisHolding.TARGET_RATE, mm.AxisHolding.RATE_LIMIT, mm.AxisHolding.ACCELERATION))
+        if not math.isfinite(angle):
+            return mm.Result.OUT_OF_RANGE
+        if not all(map(math.isfinite, (rate, slew, accel))):
+            return mm.Result.OVER_LIMIT
+        if mode == mm.Mode.IDLE:  # a stop, at the axis' own limit: a host value cannot make it longer
+            self._stop(i)
             return mm.Result.ACCEPTED
+        try:
+            if mode == mm.Mode.POSITION:
+                if self.table.config.axes[i].continuous and abs(angle) > mm.CONTINUOUS_TARGET_LIMIT:
+                    return mm.Result.OUT_OF_RANGE
+                target, v_max, a_max = (math.radians(v) for v in (angle, slew, accel))
+                self.table.check_position(name, target, v_max, a_max)  # a stalled axis checks, and does not move
+                if i not in self.stalled:
+                    self.table.move_to({name: target}, v_max, a_max)
+            else:
+                self.table.check_rate(name, math.radians(rate), math.radians(accel))
+                if i not in self.stalled:
+                    self.table.set_rate(name, math.radians(rate), math.radians(accel))
+        except CommandRefused as exc:
+            return _REFUSALS[exc.reason]
+        self.modes[i] = mode
+        return mm.Result.ACCEPTED
 
     # -- input registers --------------------------------------------------------------------------
     def input_registers(self) -> list[int]:
@@ -156,7 +174,7 @@ class TableController:
             flags = int(states.flags[0, i])
             if not self.enabled[i]:
                 flags &= ~int(AxisFlag.ENABLED | AxisFlag.IN_POSITION | AxisFlag.AT_RATE)
-            if self.watchdog_tripped:
+            if self.tripped[i]:
                 flags |= int(AxisFlag.WATCHDOG_TRIPPED)
             angle = math.degrees(states.angle[0, i])
             if cfg.continuous:
@@ -167,26 +185,21 @@ class TableController:
             regs[base + mm.AxisInput.FAULT_CODE] = int(self.fault_codes[i])
             regs[base + mm.AxisInput.ACK_SEQUENCE] = seq
             regs[base + mm.AxisInput.RESULT] = int(result)
-            regs[base + mm.AxisInput.MODE] = int(self._mode(i))
+            regs[base + mm.AxisInput.MODE] = int(self.modes[i])
             at = base + mm.AxisInput.POSITION
             regs[at:at + 2] = mm.float_registers(angle, wo)
             at = base + mm.AxisInput.RATE
             regs[at:at + 2] = mm.float_registers(math.degrees(states.rate[0, i]), wo)
         return regs
 
-    def _mode(self, i: int) -> mm.Mode:
-        motion = self.table.world.axes[i]
-        if motion.mode == "rate":
-            return mm.Mode.RATE
-        return mm.Mode.POSITION if self.holding[mm.axis_address(i, mm.AxisHolding.MODE)] == mm.Mode.POSITION else mm.Mode.IDLE
-
     # -- watchdog and faults ----------------------------------------------------------------------
     def check_watchdog(self) -> None:
         timeout_ms = self.holding[mm.Holding.WATCHDOG_MS]
         if timeout_ms and not self.watchdog_tripped and time.monotonic() - self._heartbeat_at > timeout_ms / 1000:
-            self.watchdog_tripped = True
             with self.lock:
-                self.table.stop()
+                for i in range(self.n_axes):
+                    self._stop(i)
+            self.tripped = [True] * self.n_axes
             self.fault_codes = [mm.FaultCode.WATCHDOG] * self.n_axes
 
     def fault(self, axis: str, code: mm.FaultCode = mm.FaultCode.DRIVE) -> None:
@@ -194,7 +207,7 @@ class TableController:
         i = self.table.axis_names.index(axis)
         with self.lock:
             self.table.inject_fault(axis, AxisFlag.FAULT)
-            self.table.stop((axis,))
+            self._stop(i)
         self.fault_codes[i] = code
 
     def stall(self, axis: str) -> None:
@@ -216,15 +229,29 @@ async def _watchdog(controller: TableController) -> None:
         await asyncio.sleep(WATCHDOG_POLL)
 
 
-def _device(controller: TableController, unit: int):
+async def _absent(*_args) -> None:
+    # pymodbus hands a request for an id it has no device for to device 0: this one is not there
+    from pymodbus.exceptions import NoSuchIdException
+
+    raise NoSuchIdException("no such unit")
+
+
+def _devices(controller: TableController, unit: int):
+    """The controller at ``unit``, and a stand-in at id 0 that refuses every
+    other id: TCP answers exception 11 (gateway target failed to respond),
+    RTU stays silent, as a slave on a shared line must."""
     from pymodbus.simulator import SimData, SimDevice
     from pymodbus.simulator.simdata import DataType
 
     n = mm.input_count(controller.n_axes)
-    bits = [SimData(0, count=1, values=False, datatype=DataType.BITS)]
-    holding = [SimData(0, count=n, values=0, datatype=DataType.REGISTERS)]
-    inputs = [SimData(0, count=n, values=0, datatype=DataType.REGISTERS)]
-    return SimDevice(id=unit, simdata=(bits, bits, holding, inputs), action=controller.action)
+
+    def device(device_id: int, action) -> SimDevice:
+        bits = [SimData(0, count=1, values=False, datatype=DataType.BITS)]
+        registers = [SimData(0, count=n, values=0, datatype=DataType.REGISTERS)]
+        inputs = [SimData(0, count=n, values=0, datatype=DataType.REGISTERS)]
+        return SimDevice(id=device_id, simdata=(bits, bits, registers, inputs), action=action)
+
+    return [device(unit, controller.action)] + ([device(0, _absent)] if unit != 0 else [])
 
 
 async def serve_tcp(controller: TableController, host: str, port: int, unit: int, ready) -> None:
@@ -232,7 +259,7 @@ async def serve_tcp(controller: TableController, host: str, port: int, unit: int
     called with the bound port (``port`` 0 picks a free one)."""
     from pymodbus.server import ModbusTcpServer
 
-    server = ModbusTcpServer(_device(controller, unit), address=(host, port))
+    server = ModbusTcpServer(_devices(controller, unit), address=(host, port))
     await server.serve_forever(background=True)
     ready(server.transport.sockets[0].getsockname()[1])
     await _serve(server, controller)
@@ -242,7 +269,8 @@ async def serve_rtu(controller: TableController, device: str, baudrate: int, uni
     """Serve ``controller`` on Modbus RTU over the serial device ``device``."""
     from pymodbus.server import ModbusSerialServer
 
-    server = ModbusSerialServer(_device(controller, unit), port=device, baudrate=baudrate, timeout=1)
+    server = ModbusSerialServer(_devices(controller, unit), port=device, baudrate=baudrate, timeout=1,
+                                ignore_missing_devices=True)
     await server.serve_forever(background=True)
     ready(device)
     await _serve(server, controller)

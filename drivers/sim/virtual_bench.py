@@ -7,6 +7,8 @@ on a pty) with the bench's register map and watchdog, each IMU as a STIM300
 on its own pty. A station file pointing at those addresses
 (:meth:`VirtualBench.station_text`) makes ``bench run`` drive it through the
 real drivers. ``bench simulate`` is the command; tests use the class.
+Served from this user's folder (:mod:`drivers.sim.instance`), it is found
+by the station ``stations/virtual-bench.yaml`` names with ``virtual-bench``.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from bench.assembly import build_station
 from bench.clock import RealClock
 from bench.errors import BenchError
 from bench.station import StationConfig
+from drivers.sim import instance
 from drivers.sim.modbus_server import TableController, serve_rtu, serve_tcp
 from drivers.sim.stim300_emitter import Pty, Stim300Emitter
 from drivers.table.modbus_map import FaultCode
@@ -35,12 +38,14 @@ log = logging.getLogger("bench")
 
 @dataclass(frozen=True)
 class VirtualBenchOptions:
-    """``port`` of the Modbus TCP server (0: any free port); ``rtu`` also
-    serve Modbus RTU on a pty; ``datagram`` the STIM300 identifier every IMU
-    sends; ``link_dir`` where stable symlinks to the ptys are made
-    (``imu1``, ``table-rtu``), so a station file can name fixed paths."""
+    """``port`` of the Modbus TCP server (0: a free one, so no two benches
+    share a port); ``rtu`` also serve Modbus RTU on a pty; ``datagram`` the
+    STIM300 identifier every IMU sends; ``link_dir`` the folder this bench
+    claims for its pty links (``imu1``, ``table-rtu``) and ``instance.json``:
+    :func:`drivers.sim.instance.user_folder` makes it the user's own virtual
+    bench, which station files name with ``virtual-bench``."""
 
-    port: int = 5020
+    port: int = 0
     rtu: bool = False
     rtu_baudrate: int = 115200
     unit: int = 1
@@ -104,9 +109,21 @@ class VirtualBench:
         self._thread = threading.Thread(target=self._serve, name="virtual-bench-modbus", daemon=True)
         self._tasks: list[asyncio.Task] = []
         self._failure: BaseException | None = None
+        self._claim: instance.Claim | None = None
+
+    @property
+    def is_users_own(self) -> bool:
+        """Served from the user's folder: station files name it ``virtual-bench``."""
+        return self.options.link_dir is not None and Path(self.options.link_dir) == instance.user_folder()
 
     # -- lifetime ---------------------------------------------------------------------------------
     def start(self) -> "VirtualBench":
+        try:
+            if self.options.link_dir:  # first: a second bench on the same folder must not start serving
+                self._claim = instance.Claim(self.options.link_dir)
+        except BaseException:
+            self.close()
+            raise
         for emitter in self.emitters.values():
             emitter.start()
         self._thread.start()
@@ -115,8 +132,12 @@ class VirtualBench:
             self.close()
             raise BenchError(f"the virtual bench cannot serve Modbus on {HOST}:{self.options.port}: {failure} "
                              "(another bench simulate on that port? --port 0 picks a free one)")
-        if self.options.link_dir:
-            self._make_links(Path(self.options.link_dir))
+        if self._claim is not None:
+            try:
+                self._claim.publish(self.tcp_port, self.options.unit, self.device_paths())
+            except BaseException:
+                self.close()
+                raise
         return self
 
     def _serve(self) -> None:
@@ -170,6 +191,9 @@ class VirtualBench:
             except RuntimeError:  # the loop has just ended by itself
                 pass
             self._thread.join(timeout=5.0)
+        if self._claim is not None:
+            self._claim.release()
+            self._claim = None
         for emitter in self.emitters.values():
             emitter.close()
         if self.rtu is not None:
@@ -182,14 +206,6 @@ class VirtualBench:
         self.close()
 
     # -- addresses --------------------------------------------------------------------------------
-    def _make_links(self, directory: Path) -> None:
-        directory.mkdir(parents=True, exist_ok=True)
-        for name, target in self.device_paths().items():
-            link = directory / name
-            if link.is_symlink() or link.exists():
-                link.unlink()
-            link.symlink_to(target)
-
     def device_paths(self) -> dict[str, str]:
         """The pty devices: one per IMU, and ``table-rtu`` when serving RTU."""
         paths = {name: e.path for name, e in self.emitters.items()}
@@ -200,13 +216,15 @@ class VirtualBench:
     def station_text(self, transport: str = "tcp") -> str:
         """A station file for this bench: the served station's own file with
         the table on Modbus (``tcp`` or ``rtu``) and each IMU a STIM300 on its
-        pty; site, axes, limits and mounts stay as written."""
+        pty; site, axes, limits and mounts stay as written. The user's own
+        bench is named ``virtual-bench`` (the same text whatever port and ptys
+        it has), any other by its port and links or pty paths."""
         doc = yaml.safe_load(self.config.text)
         table = doc["table"]
         table.pop("simulation", None)
         table["backend"] = "modbus"
         if transport == "tcp":
-            link = {"transport": "tcp", "host": HOST, "port": self.tcp_port}
+            link = {"transport": "tcp", "host": HOST, "port": instance.PORT_TOKEN if self.is_users_own else self.tcp_port}
         else:
             link = {"transport": "rtu", "device": self._path("table-rtu"), "baudrate": self.options.rtu_baudrate}
         table["modbus"] = {**link, "unit": self.options.unit, "timeout": "0.5 s", "watchdog": "1 s",
@@ -223,6 +241,8 @@ class VirtualBench:
         return header + yaml.safe_dump(doc, sort_keys=False)
 
     def _path(self, device: str) -> str:
+        if self.is_users_own:
+            return instance.DEVICE_SCHEME + device
         if self.options.link_dir:
             return str(Path(self.options.link_dir) / device)
         return self.device_paths()[device]

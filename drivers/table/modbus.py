@@ -7,28 +7,36 @@ request, and writes the host heartbeat the controller's watchdog expects.
 Commands are written as one block per axis, sequence number last, and
 confirmed by the controller's acknowledged sequence and result. Connection
 loss, timeouts and exception responses become :class:`DeviceError` naming
-the server and the request.
+the server and the request. On connecting, the driver checks the map
+version, the axis count and the word order (the controller's uptime must
+advance by the time that passes), so a mismatched station fails at once
+with the setting to change, not later as a table that never settles.
 """
 
 from __future__ import annotations
 
+import ipaddress
 import logging
 import math
 import threading
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from analysis.kinematics import wrap_angle
 from bench.errors import DeviceError
+from drivers.sim import instance
 from drivers.table import modbus_map as mm
-from drivers.table.protocol import TableStates
+from drivers.table.protocol import FAULT_FLAGS, AxisFlag, TableStates
 
 log = logging.getLogger("bench")
 logging.getLogger("pymodbus").setLevel(logging.CRITICAL)  # it logs every retry; our errors say what happened
 
 ACK_TIMEOUT = 1.0  # s for the controller to acknowledge a command
+UPTIME_PROBE = 0.5  # s at most spent at connect waiting for the controller's uptime to advance
+SEQUENCE_SKIP = 256  # a new session's first sequence number per axis, past the controller's last acknowledged
 
 
 @dataclass(frozen=True)
@@ -39,6 +47,9 @@ class ModbusLink:
     port path or pyserial URL, ``baudrate``, ``parity``); ``unit`` the Modbus
     device id; ``timeout`` s per request; ``watchdog`` s written to the
     controller (0 turns it off); ``word_order`` of float32 registers.
+    ``virtual_bench``: the port is that of the user's own running ``bench
+    simulate`` (station ``port: virtual-bench``), found when connecting; a
+    ``device`` may likewise be ``virtual-bench://table-rtu``.
     """
 
     transport: str = "tcp"
@@ -51,10 +62,37 @@ class ModbusLink:
     timeout: float = 0.5
     watchdog: float = 1.0
     word_order: str = "big"
+    virtual_bench: bool = False
 
     @property
     def address(self) -> str:
-        return f"tcp://{self.host}:{self.port}" if self.transport == "tcp" else f"rtu:{self.device}@{self.baudrate}"
+        if self.transport == "tcp":
+            return f"tcp://{self.host}:{instance.PORT_TOKEN if self.virtual_bench else self.port}"
+        return f"rtu:{self.device}@{self.baudrate}"
+
+    def resolved(self) -> "ModbusLink":
+        """This link with a ``virtual-bench`` port or device replaced by the
+        user's running virtual bench's (DeviceError when none runs)."""
+        try:
+            if self.transport == "tcp" and self.virtual_bench:
+                return replace(self, port=instance.resolve_port(), virtual_bench=False)
+            if self.transport == "rtu":
+                return replace(self, device=instance.resolve_device(self.device))
+        except DeviceError as exc:
+            raise DeviceError(f"cannot connect to the table's Modbus server at {self.address}: {exc}") from None
+        return self
+
+    def might_be_the_virtual_bench(self) -> bool:
+        if self.transport == "rtu":
+            return instance.is_virtual_device(self.device)
+        try:
+            return self.host == "localhost" or ipaddress.ip_address(self.host).is_loopback
+        except ValueError:
+            return False
+
+
+class _NoAnswer(DeviceError):
+    """A request the controller did not answer within the link's timeout."""
 
 
 class ModbusTable:
@@ -67,7 +105,7 @@ class ModbusTable:
     def __init__(self, link: ModbusLink, axes, state_rate_hz: float, clock):
         from pymodbus.client import ModbusSerialClient, ModbusTcpClient
 
-        self.link = link
+        self.link = link = link.resolved()
         self.axes = tuple(axes)
         self.axis_names = tuple(a.name for a in self.axes)
         self.clock = clock
@@ -86,7 +124,9 @@ class ModbusTable:
         self._heartbeat = 0
         self.statistics = {"requests": 0, "polls": 0}
         if not self.client.connect():
-            raise DeviceError(f"cannot connect to the table's Modbus server at {link.address}")
+            hint = (" (nothing serves there: if it is the virtual bench, start `bench simulate` first)"
+                    if link.might_be_the_virtual_bench() else "")
+            raise DeviceError(f"cannot connect to the table's Modbus server at {link.address}{hint}")
         try:
             self._handshake()
         except DeviceError:
@@ -106,12 +146,15 @@ class ModbusTable:
             except ConnectionException as exc:
                 raise DeviceError(f"lost the Modbus connection to the table at {self.link.address} ({what}): {exc}") from exc
             except ModbusException as exc:
-                raise DeviceError(f"the table at {self.link.address} did not answer {what} within {self.link.timeout:g} s: {exc}") from exc
+                raise _NoAnswer(f"the table at {self.link.address} did not answer {what} within {self.link.timeout:g} s: {exc}") from exc
             except OSError as exc:
                 raise DeviceError(f"lost the Modbus link to the table at {self.link.address} ({what}): {exc}") from exc
         if response.isError():
             code = getattr(response, "exception_code", None)
-            raise DeviceError(f"the table at {self.link.address} answered {what} with Modbus exception {code} ({_EXCEPTIONS.get(code, 'unknown')})")
+            hint = (f": no device answers there as unit {self.link.unit}; check the station's table.modbus.unit"
+                    if code in (10, 11) else "")
+            raise DeviceError(f"the table at {self.link.address} answered {what} with Modbus exception {code} "
+                              f"({_EXCEPTIONS.get(code, 'unknown')}){hint}")
         return response
 
     def _read_inputs(self, start: int, count: int) -> np.ndarray:
@@ -122,7 +165,11 @@ class ModbusTable:
         self._request(f"{what} (writing holding registers {address}-{address + len(values) - 1})", self.client.write_registers, address, values)
 
     def _handshake(self) -> None:
-        head = self._read_inputs(0, mm.AXIS_BASE)  # the global block alone: any map version has it
+        try:
+            head = self._read_inputs(0, mm.AXIS_BASE)  # the global block alone: any map version has it
+        except _NoAnswer as exc:
+            raise DeviceError(f"{exc} (a controller does not answer requests for another unit id: "
+                              f"is {self.link.unit}, the station's table.modbus.unit, its id?)") from None
         if head[mm.Input.MAP_VERSION] != mm.MAP_VERSION:
             raise DeviceError(
                 f"the table at {self.link.address} implements register map version {head[mm.Input.MAP_VERSION]}, "
@@ -130,9 +177,12 @@ class ModbusTable:
         if head[mm.Input.AXIS_COUNT] != len(self.axes):
             raise DeviceError(
                 f"the table at {self.link.address} has {head[mm.Input.AXIS_COUNT]} axes, the station file names {len(self.axes)}")
+        self._check_word_order()
         inputs = self._read_inputs(0, mm.input_count(len(self.axes)))
-        # continue each axis' sequence from the controller's last one, so no new command repeats it
-        self._sequence = [int(inputs[mm.axis_address(i, mm.AxisInput.ACK_SEQUENCE)]) for i in range(len(self.axes))]
+        # continue each axis' sequence past the controller's last one, far enough that a command a previous
+        # session left in flight (sent, never acknowledged) cannot share its number with a new one
+        self._sequence = [(int(inputs[mm.axis_address(i, mm.AxisInput.ACK_SEQUENCE)]) + SEQUENCE_SKIP) % 0xFFFF
+                          for i in range(len(self.axes))]
         if head[mm.Input.GLOBAL_STATUS] & mm.GlobalStatus.WATCHDOG_TRIPPED:
             # the table stopped itself when a previous host went away; it is at rest
             log.warning("the table's watchdog had tripped (a previous session ended without closing); resetting it")
@@ -140,6 +190,35 @@ class ModbusTable:
                 self._command(i, mm.Command.RESET)
         self._write(mm.Holding.WATCHDOG_MS, [round(self.link.watchdog * 1000)], "setting the watchdog")
         self._beat()
+
+    def _check_word_order(self) -> None:
+        """The controller's UPTIME_MS, read in the station's word order, must
+        advance by about the time that passes; read with the words swapped it
+        jumps by 65536 times that. A controller whose uptime does not move
+        within UPTIME_PROBE cannot be checked this way (it is logged)."""
+        at = mm.Input.UPTIME_MS
+        t0 = time.monotonic()
+        first = tuple(map(int, self._read_inputs(at, 2)))
+        while True:
+            now = tuple(map(int, self._read_inputs(at, 2)))
+            elapsed_ms = (time.monotonic() - t0) * 1000
+            if now != first or elapsed_ms > UPTIME_PROBE * 1000:
+                break
+            time.sleep(0.002)
+        if now == first:
+            log.warning("the table at %s: its uptime (input registers %d-%d) does not advance; the station's "
+                        "word order cannot be checked", self.link.address, at, at + 1)
+            return
+
+        def plausible(order: str) -> bool:
+            advance = (mm.registers_uint32(now, order) - mm.registers_uint32(first, order)) % 2**32
+            return advance <= 2 * elapsed_ms + 100  # ms; generous for a coarse PLC tick
+
+        other = next(o for o in mm.WORD_ORDERS if o != self.link.word_order)
+        if not plausible(self.link.word_order) and plausible(other):
+            raise DeviceError(
+                f"the table at {self.link.address} sends its 32-bit registers in the other word order: its uptime "
+                f"only makes sense read as '{other}'; set table.modbus.word_order: {other} in the station file")
 
     def _beat(self) -> None:
         self._heartbeat = (self._heartbeat + 1) & 0xFFFF
@@ -215,12 +294,29 @@ class ModbusTable:
             time.sleep(0.005)
         if result != mm.Result.ACCEPTED:
             name = mm.Result(result).name if result in mm.Result._value2member_map_ else str(result)
-            raise DeviceError(f"the table rejected {what}: {name}")
+            detail = self._why_not_ready() if result == mm.Result.NOT_READY else ""
+            raise DeviceError(f"the table rejected {what}: {name}{detail}")
+
+    def _why_not_ready(self) -> str:
+        """Which axes keep the table from moving, as the controller reports them now."""
+        regs = self._read_inputs(0, mm.input_count(len(self.axes)))
+        reasons = []
+        for i, name in enumerate(self.axis_names):
+            status = int(regs[mm.axis_address(i, mm.AxisInput.STATUS)])
+            faults = status & int(FAULT_FLAGS)
+            if faults:
+                flags = "|".join(f.name for f in AxisFlag if f & faults)
+                reasons.append(f"axis {name} reports {flags} ({_fault(int(regs[mm.axis_address(i, mm.AxisInput.FAULT_CODE)]))})")
+            elif not status & AxisFlag.ENABLED:
+                reasons.append(f"axis {name} is disabled")
+        return f" ({'; '.join(reasons)})" if reasons else ""
 
     def move_to(self, targets: Mapping[str, float]) -> None:
         for axis, angle in targets.items():
             i = self._index(axis)
             cfg = self.axes[i]
+            if cfg.continuous:  # the map takes one turn at most; the axis goes the short way anyway
+                angle = float(wrap_angle(angle))
             self._command(i, mm.Command.GO, mm.Mode.POSITION, angle=math.degrees(angle),
                           slew=math.degrees(cfg.rate_limit), acceleration=math.degrees(cfg.acceleration_limit))
 
@@ -254,12 +350,15 @@ class ModbusTable:
 
     def describe_fault(self, axis: int) -> str:
         """The controller's fault code of axis ``axis`` at the last poll."""
-        code = int(self._fault_codes[axis])
-        name = mm.FaultCode(code).name if code in mm.FaultCode._value2member_map_ else "unknown"
-        return f"fault code {code}, {name}"
+        return _fault(int(self._fault_codes[axis]))
 
     def link_statistics(self) -> dict[str, int]:
         return dict(self.statistics)
+
+
+def _fault(code: int) -> str:
+    name = mm.FaultCode(code).name if code in mm.FaultCode._value2member_map_ else "unknown"
+    return f"fault code {code}, {name}"
 
 
 _EXCEPTIONS = {1: "illegal function", 2: "illegal data address", 3: "illegal data value", 4: "server device failure",

@@ -19,6 +19,7 @@ MAP_VERSION = 1
 AXIS_BASE = 16  # the first axis block, in both register spaces
 AXIS_STRIDE = 16  # registers per axis block: all axes' inputs come in one read
 MAX_AXES = 6
+CONTINUOUS_TARGET_LIMIT = 360.0  # deg: a continuous axis' TARGET_ANGLE lies within +-one turn
 
 
 class Holding(enum.IntEnum):
@@ -69,18 +70,18 @@ class Mode(enum.IntEnum):
 
 
 class Command(enum.IntEnum):
-    GO = 1  # enter MODE towards TARGET_ANGLE (position) or TARGET_RATE (rate)
-    STOP = 2  # decelerate at ACCELERATION, or the axis' limit if 0, and hold: IDLE
-    RESET = 3  # clear latched faults and a tripped watchdog
+    GO = 1  # enter MODE towards TARGET_ANGLE (position) or TARGET_RATE (rate); IDLE stops as STOP does
+    STOP = 2  # decelerate at the axis' acceleration limit and hold: IDLE
+    RESET = 3  # clear this axis' latched fault and its watchdog trip
     ENABLE = 4
     DISABLE = 5
 
 
 class Result(enum.IntEnum):
     ACCEPTED = 0
-    NOT_READY = 1  # faulted, disabled, watchdog tripped or interlock open
-    OUT_OF_RANGE = 2  # target angle outside the axis' travel
-    OVER_LIMIT = 3  # rate or acceleration above the axis' limits, or not positive
+    NOT_READY = 1  # disabled, or this or another axis faulted, watchdog tripped, interlock open
+    OUT_OF_RANGE = 2  # target angle not finite or outside the axis' travel
+    OVER_LIMIT = 3  # a rate or acceleration not finite, not positive or above the axis' limits
     BAD_COMMAND = 4  # unknown command or mode
     NOT_CONTINUOUS = 5  # rate mode on an axis with limited travel
 
