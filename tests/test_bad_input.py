@@ -71,7 +71,7 @@ STATION_CASES = {
     "missing field": (STATION.replace("    serial: SIM-0001\n", ""), ["imus[0]", "serial"]),
     "rate limit not positive": (STATION.replace("rate_limit: 500 deg/s, acceleration_limit: 300", "rate_limit: 0 deg/s, acceleration_limit: 300"),
                                 ["rate_limit", "must be positive"]),
-    "stim300 without port": (VIRTUAL.replace("    port: /tmp/imu-bench-virtual/imu1\n", ""), ["imus[0].stim300", "port"]),
+    "stim300 without port": (VIRTUAL.replace("    port: virtual-bench://imu1\n", ""), ["imus[0].stim300", "port"]),
     "modbus without address": (VIRTUAL.replace("    host: 127.0.0.1\n", ""), ["table.modbus", "needs 'host' and 'port'"]),
 }
 
@@ -116,7 +116,7 @@ def test_missing_serial_port(tmp_path, capsys):
 
 
 def test_unreachable_table_controller(tmp_path, capsys):
-    station = _file(tmp_path, "st.yaml", VIRTUAL.replace("port: 5020", "port: 1"))
+    station = _file(tmp_path, "st.yaml", VIRTUAL.replace("port: virtual-bench\n", "port: 1\n"))
     refused(capsys, ["run", str(PROCEDURES / "quick-calibration.yaml"), "--station", station, "--out", str(tmp_path / "runs")],
             tmp_path, "cannot connect to the table's Modbus server at tcp://127.0.0.1:1")
     assert not (tmp_path / "runs").exists()

@@ -19,25 +19,26 @@ def _parse(text):
 
 
 def test_shipped_virtual_bench_station_matches_bench_simulate(station):
+    from drivers.sim.instance import user_folder
+
     config = load_station(SHIPPED)
-    assert config.table.backend == "modbus" and config.table.link.address == "tcp://127.0.0.1:5020"
+    assert config.table.backend == "modbus" and config.table.link.virtual_bench
+    assert config.table.link.address == "tcp://127.0.0.1:virtual-bench"
     imu = config.imus[0]
-    assert imu.backend == "stim300" and imu.link.port == "/tmp/imu-bench-virtual/imu1" and imu.link.datagram == 0x93
+    assert imu.backend == "stim300" and imu.link.port == "virtual-bench://imu1" and imu.link.datagram == 0x93
     assert config.table.axes == station.table.axes and config.site == station.site
-    # what `bench simulate` with its defaults would write: the file stays true to the command
-    vb = VirtualBench(station, VirtualBenchOptions(port=0, link_dir="/tmp/imu-bench-virtual"))
+    # what `bench simulate` with its defaults serves: the file stays true to the command
+    vb = VirtualBench(station, VirtualBenchOptions(link_dir=str(user_folder())))
     try:
-        vb.tcp_port = 5020
         generated = vb.station_text()
     finally:
         vb.close()
-    shipped = SHIPPED.read_text()
-    assert shipped.endswith(generated)
+    assert SHIPPED.read_text().endswith(generated)
 
 
 def test_rtu_link_and_stim300_options():
     text = SHIPPED.read_text().replace(
-        "    transport: tcp\n    host: 127.0.0.1\n    port: 5020\n",
+        "    transport: tcp\n    host: 127.0.0.1\n    port: virtual-bench\n",
         "    transport: rtu\n    device: /dev/ttyUSB1\n    baudrate: 57600\n    parity: E\n",
     ).replace("    datagram: '0x93'\n", "    datagram: 0xA7\n    termination: true\n    counter_step: 2\n").replace(
         "accelerometer_range: 10 g", "accelerometer_range: 30 g").replace("word_order: big", "word_order: little")
@@ -50,13 +51,13 @@ def test_rtu_link_and_stim300_options():
 
 BAD = [
     ("    transport: tcp\n", "    transport: udp\n", r"st.yaml:\d+: table.modbus.transport: expected one of tcp, rtu, got 'udp'"),
-    ("    host: 127.0.0.1\n    port: 5020\n", "", r"table.modbus: Modbus TCP needs 'host' and 'port'"),
-    ("    port: 5020\n", "    port: fifty\n", r"table.modbus.port: expected a whole number, got 'fifty'"),
+    ("    host: 127.0.0.1\n    port: virtual-bench\n", "", r"table.modbus: Modbus TCP needs 'host' and 'port'"),
+    ("    port: virtual-bench\n", "    port: fifty\n", r"table.modbus.port: expected a whole number, got 'fifty'"),
     ("    word_order: big\n", "    word_order: middle\n", r"table.modbus.word_order: expected one of big, little"),
     ("    datagram: '0x93'\n", "    datagram: '0x95'\n", r"imus\[0\].stim300.datagram: expected a STIM300 normal-mode datagram identifier \(0x90,"),
     ("accelerometer_range: 10 g", "accelerometer_range: 20 g", r"accelerometer_range: expected one of 5 g, 10 g, 30 g, 80 g"),
     ("  sample_rate: 1000 Hz\n", "  sample_rate: 800 Hz\n", r"imus\[0\].sample_rate: a STIM300 samples at 125 Hz, 250 Hz, 500 Hz, 1000 Hz, 2000 Hz"),
-    ("    port: /tmp/imu-bench-virtual/imu1\n", "", r"imus\[0\].stim300: missing required field 'port'"),
+    ("    port: virtual-bench://imu1\n", "", r"imus\[0\].stim300: missing required field 'port'"),
     ("    baudrate: 921600\n", "    baudrate: 921600\n    parity: N\n", r"st.yaml:\d+: imus\[0\].stim300.parity: unknown field"),
 ]
 
