@@ -59,10 +59,6 @@ class Bounds:
     max_step_duration: float = _DAY  # one step's record (or wait), settle time or settle timeout
     max_duration: float = 7 * _DAY  # the plan's estimated duration
 
-    def describe(self, key: str) -> str:
-        value = getattr(self, key)
-        return f"{value:,}" if key == "max_steps" else _hours(value)
-
 
 BOUNDS_CAP = Bounds(max_steps=1_000_000, max_step_duration=7 * _DAY, max_duration=31 * _DAY)
 
@@ -176,13 +172,16 @@ class _Budget:
     steps: int = 0
     loaded: dict[str, tuple[Node, str]] = field(default_factory=dict)  # included files, read once
 
-    def take(self, n: int, node: Node, what: str) -> None:
-        """Count ``n`` more steps (a lower bound when a construct is checked before it expands)."""
+    def check(self, n: int, node: Node, what: str) -> None:
+        """Refuse ``what`` at ``node`` if ``n`` more steps exceed bounds.max_steps."""
         if self.steps + n > self.bounds.max_steps:
             raise node.error(f"{what} expands the procedure to more than {self.bounds.max_steps:,} steps "
                              f"(at least {self.steps + n:,}); the limit is bounds.max_steps "
                              f"(a top-level 'bounds' block may raise it to {BOUNDS_CAP.max_steps:,})")
-        self.steps += n
+
+    def take(self, node: Node, what: str) -> None:
+        self.check(1, node, what)
+        self.steps += 1
 
 
 @dataclass
@@ -278,7 +277,7 @@ def _steps(node: Node, path: Path, ctx: _Context) -> list[StepSpec]:
         elif kind == "include":
             out += _include(body, path, ctx)
         else:
-            ctx.budget.take(1, body, f"this {kind} step")
+            ctx.budget.take(body, f"this {kind} step")
             out.append(_step(kind, body, ctx))
     return out
 
@@ -295,13 +294,13 @@ def _sweep(node: Node, path: Path, ctx: _Context) -> list[StepSpec]:
     listed = _values(node["values"]) if node["values"].is_sequence() else None  # a list is no longer than its file
     count = (len(listed) if listed is not None else _value_count(node["values"])) * (2 if both else 1)
     body = _body(node)
-    ctx.budget.take(count * _least_steps(body), node, f"this sweep of {count:,} values")
+    ctx.budget.check(count * _least_steps(body), node, f"this sweep of {count:,} values")
     values = listed if listed is not None else _values(node["values"])
     if both:
         # interleaved (v1, -v1, v2, -v2, ...) so that a slow bias drift does not
         # line up with the values and leak into a fitted slope
         values = [x for q in values for x in (q, u.Quantity(-q.value, q.dim, q.text[1:] if q.text.startswith("-") else "-" + q.text))]
-    return _iterate(body, [{var: q} for q in values], count * _least_steps(body), path, ctx)
+    return _iterate(body, [{var: q} for q in values], path, ctx)
 
 
 def _repeat(node: Node, path: Path, ctx: _Context) -> list[StepSpec]:
@@ -309,15 +308,13 @@ def _repeat(node: Node, path: Path, ctx: _Context) -> list[StepSpec]:
     count = int(node["count"].number(integer=True, minimum=1))
     var = _variable_name(node["variable"]) if "variable" in node else None
     body = _body(node)
-    ctx.budget.take(count * _least_steps(body), node, f"this repeat of {count:,} passes")
+    ctx.budget.check(count * _least_steps(body), node, f"this repeat of {count:,} passes")
     envs = [{var: u.Quantity(float(i), u.DIMENSIONLESS, str(i))} if var else {} for i in range(1, count + 1)]
-    return _iterate(body, envs, count * _least_steps(body), path, ctx)
+    return _iterate(body, envs, path, ctx)
 
 
-def _iterate(body: Node, envs: list[dict], reserved: int, path: Path, ctx: _Context) -> list[StepSpec]:
-    """Expand ``body`` once per variable binding; ``reserved`` steps were
-    counted before expanding and are given back to be counted exactly."""
-    ctx.budget.steps -= reserved
+def _iterate(body: Node, envs: list[dict], path: Path, ctx: _Context) -> list[StepSpec]:
+    """Expand ``body`` once per variable binding (each step then counts itself)."""
     out: list[StepSpec] = []
     for env in envs:
         out += _steps(body.with_env(env), path, ctx)

@@ -200,7 +200,7 @@ def _plain(number: int | float) -> float:
     try:
         return _finite(float(number), number)
     except OverflowError:
-        raise UnitError(f"expected a finite value, got a number of {len(str(abs(number)))} digits") from None
+        raise UnitError("expected a finite value, got a number beyond the range of floating point") from None
 
 
 def parse_quantity(text: str | float | int | Quantity, expected: Dim) -> Quantity:

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from bench.attitude import solve_attitude
 from bench.plan import compile_plan
 from bench.procedure import load_procedure
 from bench.station import load_station
@@ -245,17 +246,17 @@ def reachable(station, mount, up_body) -> bool:
 @pytest.mark.parametrize("name", sorted(p.name for p in PROCEDURES.glob("*.yaml")))
 def test_every_shipped_attitude_is_solved_wherever_a_two_axis_table_can_reach_it(station_text, write, table, name):
     st = two_axis(station_text, write, table)
-    plan = compile_plan(load_procedure(PROCEDURES / name), st)
     mount = st.imus[0].mount
-    for step, spec in zip(plan.steps, plan.procedure.steps):
-        if step.fixture:
-            mount = step.fixture[0][1]
+    for spec in load_procedure(PROCEDURES / name).steps:
+        if spec.fixture is not None:
+            mount = spec.fixture[1]
         if spec.attitude is None:
             continue
         up = spec.attitude.body_to_level().inv().apply([0.0, 0.0, 1.0])
-        assert step.refused != reachable(st, mount, up), (step.name, up)
-        if not step.refused:
-            assert np.allclose(up_in_body(st, step.targets, mount), up, atol=1e-9), step.name
+        solved = solve_attitude(st.chain, st.table.axes, mount, spec.attitude, np.zeros(2))
+        assert isinstance(solved, str) != reachable(st, mount, up), (spec.name, up, solved)
+        if not isinstance(solved, str):
+            assert np.allclose(up_in_body(st, solved, mount), up, atol=1e-9), spec.name
 
 
 def test_the_issue_cases_on_a_turn_outer_tilt_inner_table(station_text, write):
