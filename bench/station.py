@@ -10,6 +10,7 @@ of every number (a height of 1e9 m would give a "local gravity" of
 
 from __future__ import annotations
 
+import datetime
 import hashlib
 import math
 from dataclasses import dataclass, field
@@ -153,7 +154,12 @@ def load_station(path: str | Path | None = None) -> StationConfig:
 
 
 def parse_station(root: Node, text: str, label: str) -> StationConfig:
-    root.mapping(["station", "description", "site", "table", "imus"], required=["station", "site", "table", "imus"])
+    root.mapping(["station", "description", "site", "table", "imus", "equipment", "ambient"],
+                 required=["station", "site", "table", "imus"])
+    if "equipment" in root:
+        _equipment(root["equipment"])
+    if "ambient" in root:
+        _ambient(root["ambient"])
     site = _site(root["site"], root["table"])
     table = _table(root["table"])
     imu_nodes = root["imus"].seq(min_items=1)
@@ -167,6 +173,31 @@ def parse_station(root: Node, text: str, label: str) -> StationConfig:
             raise node["backend"].error("a simulated IMU rides the simulated table; this station's table is "
                                         f"{table.backend!r} (use a real IMU backend, or the simulated table)")
     return StationConfig(read_label(root["station"], "the station name"), site, table, imus, label, text)
+
+
+def _equipment(node: Node) -> None:
+    """The bench's equipment for the certificate: each ``{role, model, serial,
+    calibration_due: YYYY-MM-DD}``; only checked here, the run keeps the text."""
+    for item in node.seq():
+        item.mapping(["role", "model", "serial", "calibration_due"], required=["role"])
+        for key in ("role", "model", "serial"):
+            if key in item:
+                read_label(item[key], f"the equipment {key}")
+        if "calibration_due" in item:
+            due = item["calibration_due"]
+            try:
+                datetime.date.fromisoformat(str(due.value))
+            except ValueError:
+                raise due.error(f"expected a date YYYY-MM-DD, got {due.text()!r}") from None
+
+
+def _ambient(node: Node) -> None:
+    """The lab's nominal ambient conditions for the certificate (temperature, humidity)."""
+    node.mapping(["temperature", "humidity"])
+    if "temperature" in node:
+        read_bounded(node["temperature"], u.TEMPERATURE, -60.0, 100.0, "degC")
+    if "humidity" in node:
+        read_bounded(node["humidity"], u.DIMENSIONLESS, 0.0, 1.0, "%")
 
 
 def _site(node: Node, table: Node) -> Site:

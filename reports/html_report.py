@@ -158,6 +158,7 @@ def _conditions(path) -> dict:
     ambient reading a run holds), and the station file's equipment list."""
     with RunReader(path) as run:
         site = run.group_attrs("site")
+        started = str(run.attrs.get("started_utc", ""))
         table_model = str(run.group_attrs("table").get("model", ""))
         imus = {name: {k: run.group_attrs(f"imus/{name}").get(k, "") for k in ("model", "backend", "sample_rate_hz")}
                 for name in run.imu_names}
@@ -171,24 +172,31 @@ def _conditions(path) -> dict:
     for imu, (total, n) in sums.items():
         if n and imu in imus:
             imus[imu]["temperature_degC"] = total / n
+    equipment, ambient = _station_extras(read_sources(path).station_text, started)
     return {
         "site": {"latitude_deg": math.degrees(float(site["latitude_rad"])), "height_m": float(site["height_m"]),
                  "gravity_m_s2": float(site["gravity_m_s2"])},
-        "table_model": table_model, "imus": imus, "equipment": _equipment(read_sources(path).station_text),
+        "table_model": table_model, "imus": imus, "equipment": equipment, "ambient": ambient,
     }
 
 
-def _equipment(station_text: str) -> list[dict]:
-    """The station file's ``equipment`` list (role, description, calibration_due), if it has one."""
+def _station_extras(station_text: str, on: str) -> tuple[list[dict], dict]:
+    """The station file's ``equipment`` list (with whether each calibration was
+    due before ``on``, an ISO date) and nominal ``ambient`` conditions, as text."""
     try:
         doc = yaml.safe_load(station_text)
     except yaml.YAMLError:
-        return []
-    items = doc.get("equipment") if isinstance(doc, dict) else None
-    if not isinstance(items, list):
-        return []
-    return [{"role": str(e.get("role", "equipment")), "description": " ".join(str(e[k]) for k in ("model", "serial") if e.get(k)),
-             "calibration_due": str(e.get("calibration_due", ""))} for e in items if isinstance(e, dict)]
+        return [], {}
+    doc = doc if isinstance(doc, dict) else {}
+    items = doc.get("equipment") if isinstance(doc.get("equipment"), list) else []
+    equipment = []
+    for e in (e for e in items if isinstance(e, dict)):
+        due = str(e.get("calibration_due", ""))
+        equipment.append({"role": str(e.get("role", "equipment")),
+                          "description": ", ".join(f"{k} {e[k]}" for k in ("model", "serial") if e.get(k)),
+                          "calibration_due": due, "overdue": bool(due) and due < on[:10]})
+    ambient = doc.get("ambient") if isinstance(doc.get("ambient"), dict) else {}
+    return equipment, {str(k): str(v) for k, v in ambient.items()}
 
 
 def render(path, record: AcceptanceRecord) -> str:

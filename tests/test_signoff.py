@@ -271,3 +271,27 @@ def test_a_bug_is_reported_plainly_and_the_traceback_only_with_debug(monkeypatch
     assert "internal error: ZeroDivisionError: a bug" in err and "--debug" in err and "Traceback" not in err
     assert main(["--debug", "runs"]) == 3 and "Traceback" in capsys.readouterr().err
 
+
+
+def test_the_certificate_names_equipment_due_dates_and_ambient(tmp_path, station_text):
+    station = tmp_path / "lab.yaml"
+    station.write_text(station_text + "equipment:\n"
+                       "  - {role: rate table, model: 3-axis simulator, serial: T-17, calibration_due: 2999-03-31}\n"
+                       "  - {role: thermometer, serial: L-4, calibration_due: 2001-06-30}\n"
+                       "ambient: {temperature: 23 degC, humidity: 45 %}\n")
+    proc = tmp_path / "p.yaml"
+    proc.write_text("procedure: p\nsteps:\n  - position: {attitude: {up: +z}, record: 1 s}\n")
+    assert main(["run", str(proc), "--station", str(station), "--out", str(tmp_path / "runs"), "-q", "--operator", "Ada"]) == 0
+    (run,) = (tmp_path / "runs").glob("*.h5")
+    main(["report", str(run)])
+    html = (run.with_suffix("") / "report.html").read_text()
+    assert "calibration due 2999-03-31</td>" in html.replace("\n", "")
+    assert "calibration due 2001-06-30 <span class=\"warn\">OVERDUE" in html
+    assert "temperature 23 degC, humidity 45 %" in html and "mean internal temperature" in html
+    assert "approved by" in html and "Ada" in html
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(station_text + "equipment:\n  - {role: rate table, calibration_due: next week}\n")
+    with pytest.raises(ConfigError, match="expected a date YYYY-MM-DD"):
+        from bench.station import load_station
+
+        load_station(bad)
