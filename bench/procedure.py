@@ -363,12 +363,15 @@ def _include(node: Node, path: Path, ctx: _Context) -> list[StepSpec]:
 
 
 def _load_included(target: Path, where: Node) -> tuple[Node, str]:
+    """The included file's root node and text; a file that cannot be loaded is
+    reported at the including line ``where``, with the loader's own error (its
+    file and line) quoted: the include is what the user wrote and may fix."""
     try:
         return load_file(target)
     except ConfigError as exc:
         if exc.message == "no such file":
             raise where.error(f"included file {target} does not exist") from None
-        raise
+        raise where.error(f"cannot include {exc}") from None
 
 
 def _variable_name(node: Node) -> str:

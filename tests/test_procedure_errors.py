@@ -190,3 +190,18 @@ def test_an_included_file_name_is_checked_too(write):
     with pytest.raises(ConfigError, match="holds '&'") as info:
         load_procedure(write("outer.yaml", "procedure: outer\nsteps:\n  - include: inner.yaml\n"))
     assert info.value.file.endswith("inner.yaml") and info.value.line == 1
+
+
+@pytest.mark.parametrize("make, inner_error", [
+    (lambda folder: (folder / "inner.yaml").mkdir(), "inner.yaml: is a folder, not a YAML file"),
+    (lambda folder: (folder / "inner.yaml").write_bytes(b"procedure: inner\nsteps: \x80\n"), "inner.yaml:2: is not UTF-8 text"),
+    (lambda folder: (folder / "inner.yaml").write_text("procedure: inner\nsteps: [\n"), "inner.yaml:3: not valid YAML"),
+], ids=["a folder", "not UTF-8", "not YAML"])
+def test_an_include_that_cannot_be_loaded_names_the_including_line_and_the_loaders_error(write, tmp_path, make, inner_error):
+    make(tmp_path)
+    outer = write("outer.yaml", "procedure: outer\nsteps:\n  - wait: 1 s\n  - include: inner.yaml\n")
+    with pytest.raises(ConfigError) as info:
+        load_procedure(outer)
+    err = info.value
+    assert (err.file, err.line, err.field) == (str(outer), 4, "steps[1].include"), str(err)
+    assert err.message.startswith(f"cannot include {tmp_path}/") and inner_error in err.message, str(err)
