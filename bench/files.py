@@ -47,7 +47,17 @@ def fsync_directory(folder: str | Path) -> None:
 
 def ensure_folder(folder: str | Path) -> Path:
     """Create ``folder`` (and its parents) or say clearly why it cannot be."""
-    folder = Path(folder)
+    _make_folder(Path(folder))
+    return Path(folder)
+
+
+def _make_folder(folder: Path) -> list[Path]:
+    """Create ``folder`` and missing parents; returns those it created, deepest
+    last, so a write that then fails can take them away again."""
+    created = []
+    for parent in reversed([folder, *folder.parents]):
+        if not parent.exists():
+            created.append(parent)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except FileExistsError:
@@ -56,7 +66,15 @@ def ensure_folder(folder: str | Path) -> Path:
         raise OutputError(f"{folder}: cannot create the folder ({exc.strerror or exc})") from None
     if not folder.is_dir():
         raise OutputError(f"{folder}: exists and is not a folder")
-    return folder
+    return created
+
+
+def _remove_folders(created: list[Path]) -> None:
+    for folder in reversed(created):
+        try:
+            folder.rmdir()
+        except OSError:  # not empty (someone else wrote there) or gone: leave it
+            break
 
 
 def _describe(exc: OSError) -> str:
@@ -67,38 +85,55 @@ def _describe(exc: OSError) -> str:
     return exc.strerror or str(exc)
 
 
-def _write_temporary(path: Path, data: bytes) -> Path:
-    ensure_folder(path.parent)
+@contextmanager
+def _temporary(path: Path, mode: str = "wb") -> Iterator:
+    """``(file, temporary path)`` beside ``path``, fsynced and given the umask's
+    mode when the block ends; on any failure the temporary file, and the
+    folders made for it, are removed, and an OSError becomes an OutputError."""
+    if path.is_dir():
+        raise OutputError(f"{path}: is a folder, not a file")
+    created = _make_folder(path.parent)
+    tmp = None
     try:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError as exc:
-        raise OutputError(f"{path}: cannot be written: {_describe(exc)}") from None
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
+        with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8", "newline": ""})) as f:
+            yield f, Path(tmp)
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, 0o666 & ~_umask())
     except BaseException as exc:
-        Path(tmp).unlink(missing_ok=True)
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+        _remove_folders(created)
         if isinstance(exc, OSError):
             raise OutputError(f"{path}: cannot be written: {_describe(exc)}") from None
         raise
-    return Path(tmp)
+
+
+def _place(tmp: Path, path: Path, exclusive: bool = False) -> None:
+    """Move the finished temporary file into place (``exclusive``: never over an existing file)."""
+    try:
+        if exclusive:
+            try:
+                os.link(tmp, path)  # atomic and exclusive: fails if path exists
+            finally:
+                tmp.unlink(missing_ok=True)
+        else:
+            os.replace(tmp, path)
+        fsync_directory(path.parent)
+    except FileExistsError:
+        raise OutputError(f"{path}: exists already and is never replaced") from None
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise OutputError(f"{path}: cannot be written: {_describe(exc)}") from None
 
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
     """Write ``data`` to ``path``, replacing an older version only once the new one is on disk."""
     path = Path(path)
-    if path.is_dir():
-        raise OutputError(f"{path}: is a folder, not a file")
-    tmp = _write_temporary(path, data)
-    try:
-        os.replace(tmp, path)
-        fsync_directory(path.parent)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise OutputError(f"{path}: cannot be written: {_describe(exc)}") from None
+    with _temporary(path) as (f, tmp):
+        f.write(data)
+    _place(tmp, path)
     return path
 
 
@@ -119,16 +154,9 @@ def create_new(path: str | Path, data: bytes) -> Path:
     """Write a new file at ``path``; raises :class:`OutputError` if one exists
     (it is never replaced) or it cannot be stored."""
     path = Path(path)
-    tmp = _write_temporary(path, data)
-    try:
-        os.link(tmp, path)  # atomic and exclusive: fails if path exists
-        fsync_directory(path.parent)
-    except FileExistsError:
-        raise OutputError(f"{path}: exists already and is never replaced") from None
-    except OSError as exc:
-        raise OutputError(f"{path}: cannot be written: {_describe(exc)}") from None
-    finally:
-        tmp.unlink(missing_ok=True)
+    with _temporary(path) as (f, tmp):
+        f.write(data)
+    _place(tmp, path, exclusive=True)
     return path
 
 
@@ -137,23 +165,6 @@ def open_atomic(path: str | Path, mode: str = "w") -> Iterator:
     """A file object for writing ``path`` in pieces (a large CSV): the file
     appears, complete, only when the block ends without an error."""
     path = Path(path)
-    if path.is_dir():
-        raise OutputError(f"{path}: is a folder, not a file")
-    ensure_folder(path.parent)
-    try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError as exc:
-        raise OutputError(f"{path}: cannot be written: {_describe(exc)}") from None
-    try:
-        with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8", "newline": ""})) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-        fsync_directory(path.parent)
-    except BaseException as exc:
-        Path(tmp).unlink(missing_ok=True)
-        if isinstance(exc, OSError):
-            raise OutputError(f"{path}: cannot be written: {_describe(exc)}") from None
-        raise
+    with _temporary(path, mode) as (f, tmp):
+        yield f
+    _place(tmp, path)

@@ -25,6 +25,7 @@ from bench.runstore import analysis_digest, file_sha256
 from reports.acceptance import FORMAT, AcceptanceRecord
 
 CURRENT = "report.json"
+_VERIFIED = ("record_sha256", "run_file", "run_file_sha256", "analyses_sha256", "limits_sha256", "limits_text")  # verify reads these
 
 
 def run_folder(run_path: str | Path) -> Path:
@@ -118,8 +119,14 @@ def verify(record_path: str | Path) -> list[Check]:
     if "record_sha256" not in document:
         raise BenchError(f"{record_path}: a version {document.get('version')} record carries no seal (record_sha256); "
                          "records written before version 2 cannot be verified")
+    bad = [k for k in _VERIFIED if not isinstance(document.get(k), str)]
+    if bad:
+        raise BenchError(f"{record_path}: not a valid record: {', '.join(bad)} missing or not text")
     checks = []
-    sealed = seal_digest(document) == document["record_sha256"]
+    try:
+        sealed = seal_digest(document) == document["record_sha256"]
+    except ValueError:  # NaN or infinity: not JSON, so not a record this bench wrote
+        sealed = False
     checks.append(Check("record seal", sealed, "record_sha256 matches its content" if sealed else
                         "the record's content does not match record_sha256: it was altered after it was written"))
     run = _run_file(document, record_path)
@@ -139,9 +146,12 @@ def verify(record_path: str | Path) -> list[Check]:
     same = hashlib.sha256(text.encode()).hexdigest() == document["limits_sha256"]
     checks.append(Check("limits", same, "the embedded limits text matches limits_sha256" if same else
                         "the embedded limits text does not match limits_sha256"))
-    limits_file = Path(document.get("limits_path") or "")
+    limits_file = Path(str(document.get("limits_path") or ""))
     if document.get("limits_path") and limits_file.is_file():
-        now = hashlib.sha256(limits_file.read_text(encoding="utf-8").encode()).hexdigest() == document["limits_sha256"]
+        try:
+            now = hashlib.sha256(limits_file.read_bytes()).hexdigest() == document["limits_sha256"]
+        except OSError:
+            now = False
         checks.append(Check("limits file", True, f"{limits_file} " + ("is unchanged" if now else
                             "has changed since (the record keeps the text it was judged by)")))
     return checks
