@@ -11,7 +11,7 @@ import traceback
 from pathlib import Path
 
 from bench import __version__
-from bench.errors import BenchError, PlanRefused
+from bench.errors import BenchError, PlanRefused, RunFileError
 from bench.names import check_label, check_serial
 from bench.plan import Plan, compile_plan
 from bench.procedure import load_procedure
@@ -354,12 +354,27 @@ def cmd_export(args) -> int:
     from bench.recording import write_recording
 
     from bench.files import open_atomic
+    from bench.runstore import check_run
 
+    target = Path(args.csv)
+    if target.exists() and (target.resolve() == Path(args.run).resolve() or _is_hdf5(target)):
+        raise BenchError(f"{target}: is an HDF5 file (a run?); bench export never writes over one")
+    damaged = [(c.key, p) for c in check_run(args.run) if c.status == "complete" for p in c.problems]
+    if damaged:
+        raise RunFileError(f"{args.run}: step {damaged[0][0]}: {damaged[0][1]}; the run file is damaged, nothing was exported")
     imu, columns = run_recording(args.run, args.imu)
     with open_atomic(args.csv) as f:
         write_recording(f, *columns)
     print(f"{imu}: {len(columns[0])} samples -> {args.csv}")
     return EXIT_OK
+
+
+def _is_hdf5(path: Path) -> bool:
+    try:
+        with open(path, "rb") as f:
+            return f.read(8) == b"\x89HDF\r\n\x1a\n"
+    except OSError:
+        return False
 
 
 def cmd_runs(args) -> int:
@@ -580,7 +595,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--operator", help="operator name stored with the run")
     run.add_argument("--dut", action="append", help="DUT serial number, once per IMU in station order")
     run.add_argument("--yes", action="store_true", help="answer prompts automatically on hardware")
-    run.add_argument("--limits", help="acceptance limits file: write report.json and report.html with PASS/FAIL")
+    run.add_argument("--limits", help="acceptance limits file: a sealed acceptance record and certificate (docs/acceptance.md)")
     run.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     run.set_defaults(func=cmd_run)
 
@@ -600,7 +615,7 @@ def build_parser() -> argparse.ArgumentParser:
     analyze.add_argument("--dut", default="recording", help="CSV only: the DUT serial (default: 'recording')")
     analyze.set_defaults(func=cmd_analyze)
 
-    report = sub.add_parser("report", help="acceptance record (report.json) and HTML report of a run")
+    report = sub.add_parser("report", help="a new acceptance record and certificate of a run (earlier records are kept)")
     report.add_argument("run")
     report.add_argument("--limits", help="acceptance limits file (reports/limits/*.yaml)")
     report.add_argument("--operator", help="operator signing off (default: the run's)")

@@ -498,21 +498,38 @@ _REQUIRED_ATTRS = (
     "procedure_path", "procedure_sha256", "station_name", "station_path", "station_sha256", "operator", "seed",
     "abort_reason", "steps_planned", "steps_completed", "dut_serials",
 )
-_REQUIRED_GROUPS = ("source", "site", "table", "imus", "steps")
+_REQUIRED_GROUPS = ("source", "source/procedure_files", "site", "table", "imus", "steps")
+_REQUIRED_DATASETS = ("plan", "source/station")
+# (attribute, low, high): a site the bench itself could have written
+_SITE = (("latitude_rad", -math.pi / 2, math.pi / 2), ("height_m", -1e3, 1e5), ("heading_rad", -4 * math.pi, 4 * math.pi),
+         ("gravity_m_s2", 9.7, 9.9))
+
+
+def _check_site(attrs: dict, path: Path) -> None:
+    for name, low, high in _SITE:
+        try:
+            value = float(attrs[name])
+        except (KeyError, TypeError, ValueError):
+            raise RunFileError(f"{path}: /site lacks a numeric {name}") from None
+        if not low <= value <= high:  # NaN fails too
+            raise RunFileError(f"{path}: /site {name} is {value!r}, expected a value from {low:g} to {high:g}")
 
 
 def _check_layout(f: h5py.File, path: Path) -> None:
-    try:
-        version = int(f.attrs.get("format_version", -1))
-    except (TypeError, ValueError):
-        raise RunFileError(f"{path}: format_version is {f.attrs.get('format_version')!r}, expected a whole number") from None
+    raw = _plain(f.attrs.get("format_version", -1))
+    whole = isinstance(raw, int) and not isinstance(raw, bool) or isinstance(raw, float) and raw.is_integer()
+    if not whole:
+        raise RunFileError(f"{path}: format_version is {raw!r}, expected a whole number")
+    version = int(raw)
     if version > FORMAT_VERSION:
         raise RunFileError(f"{path}: run-file format version {version} is newer than this software reads ({FORMAT_VERSION}); upgrade bench")
     if version < 1:
         raise RunFileError(f"{path}: format_version is {version}, expected 1 to {FORMAT_VERSION}")
     missing = [k for k in _REQUIRED_ATTRS if k not in f.attrs] + [f"/{g}" for g in _REQUIRED_GROUPS if not isinstance(f.get(g), h5py.Group)]
+    missing += [f"/{d}" for d in _REQUIRED_DATASETS if not isinstance(f.get(d), h5py.Dataset)]
     if missing:
         raise RunFileError(f"{path}: not a complete run file: it lacks {', '.join(missing)}")
+    _check_site(dict(f["site"].attrs), path)
     status = _plain(f.attrs["status"])
     if status not in STATUSES:
         raise RunFileError(f"{path}: status is {status!r}, expected one of {', '.join(STATUSES)}")
@@ -599,8 +616,18 @@ class RunSources:
 
 def read_sources(path: str | Path) -> RunSources:
     with open_run(path) as f:
-        files = tuple((str(ds.attrs["path"]), ds[()].decode()) for _, ds in sorted(f["source/procedure_files"].items()))
-        return RunSources(json.loads(f["plan"][()]), f["source/station"][()].decode(), files)
+        try:
+            files = tuple((str(ds.attrs["path"]), ds[()].decode()) for _, ds in sorted(f["source/procedure_files"].items()))
+            station = f["source/station"][()].decode()
+        except (KeyError, AttributeError, UnicodeDecodeError) as exc:
+            raise RunFileError(f"{path}: the stored procedure files or station text are malformed ({exc})") from None
+        try:
+            plan = json.loads(_plain(f["plan"][()]))
+        except (TypeError, ValueError):
+            raise RunFileError(f"{path}: /plan is not valid JSON") from None
+        if not files or not isinstance(plan, list):
+            raise RunFileError(f"{path}: /plan or /source/procedure_files is empty or malformed")
+        return RunSources(plan, station, files)
 
 
 def read_step(path: str | Path, index: int) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, np.ndarray]]:
@@ -763,23 +790,34 @@ def check_run(path: str | Path) -> list[StepCheck]:
     checks = []
     with open_run(path) as f:
         for key in sorted(f["steps"]):
-            g = f["steps"][key]
-            status = str(g.attrs["status"])
-            t_start = float(g.attrs["t_start"])
-            t_start = -math.inf if math.isnan(t_start) else t_start
-            series = {"table": (g["table"], None)} | {name: (ig, "counter") for name, ig in g.get("imu", {}).items()}
-            rows, valid, problems = {}, {}, []
-            for name, (sg, counter) in series.items():
-                time = sg["time"][()]
-                rows[name] = len(time)
-                valid[name] = _valid_rows(time, sg[counter][()] if counter else None, t_start)
-                if status == "complete":
-                    if valid[name] != len(time):
-                        problems.append(f"{name}: row {valid[name]} of {len(time)} is out of order or zero-filled")
-                    if int(sg.attrs.get("n_samples", -1)) != len(time):
-                        problems.append(f"{name}: {len(time)} rows stored, n_samples says {sg.attrs.get('n_samples')}")
-            checks.append(StepCheck(key, status, rows, valid, tuple(problems)))
+            try:
+                checks.append(_check_step(f, key))
+            except (KeyError, TypeError, ValueError) as exc:
+                status = str(_plain(f["steps"][key].attrs.get("status", "?")))
+                checks.append(StepCheck(key, status, {}, {}, (f"malformed ({type(exc).__name__}: {exc})",)))
     return checks
+
+
+def _check_step(f: h5py.File, key: str) -> StepCheck:
+    """One step of :func:`check_run`."""
+    g = f["steps"][key]
+    status = str(_plain(g.attrs["status"]))
+    t_start = float(g.attrs["t_start"])
+    t_start = -math.inf if math.isnan(t_start) else t_start
+    series = {"table": (g["table"], None)} | {name: (ig, "counter") for name, ig in g.get("imu", {}).items()}
+    rows, valid, problems = {}, {}, []
+    if status == "complete":
+        problems += [f"{name}: no data stored" for name in f["imus"] if name not in series]
+    for name, (sg, counter) in series.items():
+        time = sg["time"][()]
+        rows[name] = len(time)
+        valid[name] = _valid_rows(time, sg[counter][()] if counter else None, t_start)
+        if status == "complete":
+            if valid[name] != len(time):
+                problems.append(f"{name}: row {valid[name]} of {len(time)} is out of order or zero-filled")
+            if int(sg.attrs.get("n_samples", -1)) != len(time):
+                problems.append(f"{name}: {len(time)} rows stored, n_samples says {sg.attrs.get('n_samples')}")
+    return StepCheck(key, status, rows, valid, tuple(problems))
 
 
 class StepView:
