@@ -17,6 +17,18 @@ def _clock(seconds: float) -> str:
     return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
 
 
+def _ordinal(n: int) -> str:
+    suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+    return f"{n}{suffix}"
+
+
+def step_number(index: int, n_steps: int) -> str:
+    """How every message names a step: by its plan index, 0-based as in ``bench
+    plan``, ``bench show`` and the run file, with its place in the plan, e.g.
+    ``step 5 (the 6th of 90)``."""
+    return f"step {index} (the {_ordinal(index + 1)} of {n_steps})"
+
+
 class Progress:
     """``estimated`` is the plan's duration in run time (s)."""
 
@@ -31,8 +43,11 @@ class Progress:
         self.step_label = ""
         self.done_before = 0.0  # estimated run time of the steps already finished
 
-    def step(self, index: int, name: str, estimated_start: float) -> None:
-        self.step_label = f"step {index + 1}/{self.n_steps} {name}"
+    def step(self, index: int, name: str, estimated_start: float, stored: bool = False) -> None:
+        """Step ``index`` begins; ``stored``: a resumed simulated run re-simulates
+        a step the file already holds (and keeps nothing of it)."""
+        label = f"{step_number(index, self.n_steps)} {name}"
+        self.step_label = f"re-simulating {label} (stored)" if stored else label
         self.done_before = estimated_start
         if self.enabled and not self.bar:
             log.info("%s", self.step_label)
@@ -51,7 +66,7 @@ class Progress:
         width = 24
         filled = int(round(fraction * width))
         eta_text = _clock(eta) if eta == eta else "--:--"
-        line = (f"\r[{'#' * filled}{'.' * (width - filled)}] {fraction:4.0%} {self.step_label[:44]:<44} "
+        line = (f"\r[{'#' * filled}{'.' * (width - filled)}] {fraction:4.0%} {self.step_label[:56]:<56} "
                 f"run {_clock(done)}/{_clock(self.estimated)}  ETA {eta_text}")
         self.stream.write(line)
         self.stream.flush()

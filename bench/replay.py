@@ -26,7 +26,7 @@ from bench.assembly import Station
 from bench.clock import VirtualClock
 from bench.errors import BenchError, DeviceError
 from bench.plan import Plan, PlanStep, compile_plan
-from bench.procedure import load_procedure
+from bench.procedure import Procedure, load_procedure
 from bench.runstore import RunReader, file_sha256, read_run_info, read_sources
 from bench.station import parse_station
 from bench.yamlfile import load_text
@@ -79,16 +79,50 @@ class ReplayStation(Station):
         pass  # the recording already holds the samples after the change
 
 
-def _materialise_procedure(files: list[tuple[str, str]], directory: Path) -> Path:
-    """Write the stored procedure files under ``directory`` with their relative
-    layout (includes resolve as they did); returns the main file's path."""
-    paths = [Path(p) for p, _ in files]
-    common = Path(os.path.commonpath([str(p.parent) for p in paths])) if len(paths) > 1 else paths[0].parent
-    for (p, text) in files:
-        target = directory / Path(p).relative_to(common)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        target.write_text(text, encoding="utf-8")
-    return directory / paths[0].relative_to(common)
+def _layouts(paths: list[str]) -> list[list[Path]]:
+    """Where the stored procedure files may have stood, most likely first.
+
+    Runs since the paths were stored consistently hold every file's absolute
+    path: one layout. Older runs stored the procedure as it was named (maybe
+    relative to a working directory not recorded) and its includes absolute:
+    the procedure then stood in some ancestor folder of its first include's,
+    and each ancestor is a candidate (the loader tells which one holds)."""
+    def absolute(path: Path, folder: Path = Path("/")) -> Path:
+        return Path(os.path.normpath(folder / path))
+
+    main, *rest = (Path(p) for p in paths)
+    anchor = next((p for p in rest if p.is_absolute()), None)
+    folders = [Path("/")] if main.is_absolute() or anchor is None else anchor.parents
+    return [[absolute(main, folder)] + [absolute(p) for p in rest] for folder in folders]
+
+
+def _materialise_procedure(files: list[tuple[str, str]], directory: Path, where: Path) -> tuple[Procedure, list[str]]:
+    """Write the stored procedure files under ``directory`` in their own layout,
+    so that includes resolve as they did, and load them; returns the procedure
+    and each of its files' stored absolute path. ``where`` (the run file) names
+    the source in errors."""
+    texts = [text for _, text in files]
+    for n, layout in enumerate(_layouts([p for p, _ in files])):
+        common = Path(os.path.commonpath([str(p.parent) for p in layout]))
+        root = directory / str(n)
+        for path, text in zip(layout, texts):
+            target = root / path.relative_to(common)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_text(text, encoding="utf-8")
+        try:
+            proc = load_procedure(root / layout[0].relative_to(common))
+        except BenchError:
+            continue
+        if [f.text for f in proc.files] == texts:
+            return proc, [str(p) for p in layout]
+    raise BenchError(f"{where}: the procedure files stored in the run do not load into the procedure they made "
+                     "(their includes do not match the stored paths); replay it with --procedure")
+
+
+def _renamed(source: str, names: dict[str, str]) -> str:
+    """``file:line`` with the file's stored name."""
+    file, sep, line = source.rpartition(":")
+    return f"{names.get(file, file)}{sep}{line}"
 
 
 def prepare_replay(path: str | Path, procedure: str | Path | None = None) -> tuple[Plan, ReplayStation]:
@@ -106,14 +140,13 @@ def prepare_replay(path: str | Path, procedure: str | Path | None = None) -> tup
     config = replace(config, imus=tuple(replace(i, serial=serials.get(i.name, i.serial)) for i in config.imus))
     if procedure is None:
         with tempfile.TemporaryDirectory() as tmp:
-            main = _materialise_procedure(files, Path(tmp))
-            proc = load_procedure(main)
+            proc, stored = _materialise_procedure(files, Path(tmp), path)
             plan = compile_plan(proc, config)
-            # the stored files' own names, where the temporary copies stood
-            proc = replace(proc, files=tuple(replace(sf, path=p) for sf, (p, _) in zip(proc.files, files)))
-            here, there = str(main.parent), str(Path(files[0][0]).parent)
-            steps = tuple(replace(s, source=s.source.replace(here, there)) for s in plan.steps)
-            plan = replace(plan, procedure=proc, steps=steps)
+        # the stored files' own names where the temporary copies stood, in the files and the steps' sources
+        names = {sf.path: name for sf, name in zip(proc.files, stored)}
+        proc = replace(proc, files=tuple(replace(sf, path=names[sf.path]) for sf in proc.files))
+        steps = tuple(replace(s, source=_renamed(s.source, names)) for s in plan.steps)
+        plan = replace(plan, procedure=proc, steps=steps)
     else:
         plan = compile_plan(load_procedure(procedure), config)
     shown = replace(config, table=replace(config.table, backend="replay"),

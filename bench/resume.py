@@ -10,7 +10,9 @@ then continues in the same file at its first step that is not complete
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass, replace
+from datetime import datetime, timezone
 from pathlib import Path
 
 from bench.errors import BenchError
@@ -19,12 +21,15 @@ from bench.procedure import load_procedure
 from bench.runstore import plan_entry, read_run_info, read_sources
 from bench.station import load_station
 
+log = logging.getLogger("bench")
+
 
 @dataclass(frozen=True)
 class ResumePoint:
     """Where an interrupted run continues: ``plan`` (with the run's DUT
-    serials), ``first_step``, the run's ``run_id``, ``seed`` and ``mode``, and
-    ``last_time`` (s), the latest bench time the file holds."""
+    serials), ``first_step``, the run's ``run_id``, ``seed`` and ``mode``,
+    ``last_time`` (s), the latest bench time the file holds, and
+    ``started_utc``, the UTC time of the run's bench time 0."""
 
     path: Path
     plan: Plan
@@ -33,6 +38,25 @@ class ResumePoint:
     seed: int | None
     mode: str
     last_time: float
+    started_utc: str
+
+    def clock_origin(self, now: datetime | None = None) -> float:
+        """Where a resumed hardware run's bench clock starts (s): the real time
+        since the run's bench time 0, so that the step times keep the gap
+        between the sessions. The calibration fits model the bias drift from
+        the steps' times; a gap squeezed to nothing would make them treat a
+        bias that had minutes to wander as continuous. Never before the file's
+        last time (a wall clock set back): then 1 s after it."""
+        now = now or datetime.now(timezone.utc)
+        try:
+            elapsed = (now - datetime.fromisoformat(self.started_utc.replace("Z", "+00:00"))).total_seconds()
+        except ValueError:  # never started (cancelled at the first prompt): no time to count from
+            return self.last_time + 1.0
+        if elapsed < self.last_time + 1.0:
+            log.warning("the wall clock says %.1f s have passed since the run started, less than the %.1f s its "
+                        "file holds; the resumed session's times continue 1 s after the file's last", elapsed, self.last_time)
+            return self.last_time + 1.0
+        return elapsed
 
 
 def _plan_without_sources(entries: list[dict]) -> list[dict]:
@@ -57,7 +81,10 @@ def resume_point(path: str | Path, procedure: str | Path | None = None, station:
         first += 1
     if done and max(done) >= first:
         raise BenchError(f"{path}: steps {first} and {max(done)} are not contiguous; the file was not written by bench run")
-    procedure = procedure or a["procedure_path"]
+    sources = read_sources(path)
+    # the procedure's absolute path as stored (runs since paths are stored absolute), so that a run
+    # started as `bench run procedures/x.yaml` resumes from any folder
+    procedure = procedure or sources.procedure_files[0][0]
     if station is None and not str(a["station_path"]).startswith("<built-in"):
         station = a["station_path"]
     try:
@@ -83,9 +110,9 @@ def resume_point(path: str | Path, procedure: str | Path | None = None, station:
     config = replace(config, imus=tuple(replace(imu, serial=serials[imu.name]) for imu in config.imus))
     plan = compile_plan(proc, config)
     fresh = [plan_entry(s, config.table.axis_names) for s in plan.steps]
-    if _plan_without_sources(json.loads(json.dumps(fresh))) != _plan_without_sources(read_sources(path).plan):
+    if _plan_without_sources(json.loads(json.dumps(fresh))) != _plan_without_sources(sources.plan):
         raise BenchError(f"{path}: cannot resume: this software compiles the procedure into a different plan than the run's")
     if first >= len(plan.steps):
         raise BenchError(f"{path}: every step is complete; nothing to resume")
     seed = None if int(a["seed"]) < 0 else int(a["seed"])
-    return ResumePoint(path, plan, first, str(a["run_id"]), seed, str(a["mode"]), last_time)
+    return ResumePoint(path, plan, first, str(a["run_id"]), seed, str(a["mode"]), last_time, str(a["started_utc"]))

@@ -26,10 +26,15 @@ from bench.sequencer import RunResult, Sequencer, StopRequest
 
 @dataclass(frozen=True)
 class RunOutcome:
+    """``file_broken``: a write of the run file failed even in the room kept
+    for the end (bench/diskspace.py); the file holds what was on disk then,
+    is left open, and HDF5 must not be used again in this process."""
+
     result: RunResult
     path: Path
     run_id: str
     seed: int
+    file_broken: bool = False
 
 
 def run_plan(
@@ -58,9 +63,9 @@ def run_plan(
         raise PlanRefused(list(plan.violations))
     if resume is not None:
         # a simulation restarts from its beginning and re-executes the stored steps unrecorded;
-        # hardware continues where it is, its clock continuing the file's time
+        # hardware continues where it is, its clock counting on from the run's start, gap included
         plan, seed, run_id, path = resume.plan, resume.seed, resume.run_id, resume.path
-        clock = VirtualClock() if plan.station.simulated else RealClock(origin=resume.last_time + 1.0)
+        clock = VirtualClock() if plan.station.simulated else RealClock(origin=resume.clock_origin())
     else:
         seed = seed if seed is not None else secrets.randbits(63)
         run_id = new_run_id()
@@ -86,4 +91,4 @@ def run_plan(
                 signal.signal(s, handler)
     finally:
         station.close()
-    return RunOutcome(result, path, run_id, seed)
+    return RunOutcome(result, path, run_id, seed, writer.broken)

@@ -63,6 +63,22 @@ def _absolute(path: str) -> Path:
     return p.parent.resolve() / p.name
 
 
+TABLE_CHUNK_ROWS, IMU_CHUNK_ROWS = 1024, 8192
+IMU_COLUMNS = {"time": ((), np.float64, "s"), "counter": ((), np.int64, "1"), "gyro": ((3,), np.float64, "rad/s"),
+               "accel": ((3,), np.float64, "m/s^2"), "temperature": ((), np.float32, "degC"),
+               "status": ((), np.uint16, "device status bits, 0 = ok")}
+METADATA_ROOM = 256 * 1024  # bytes a flush may add besides the samples (object headers, B-tree nodes)
+
+
+def _table_columns(n_axes: int) -> dict[str, tuple[tuple[int, ...], type, str]]:
+    return {"time": ((), np.float64, "s"), "angle": ((n_axes,), np.float64, "rad"),
+            "rate": ((n_axes,), np.float64, "rad/s"), "flags": ((n_axes,), np.uint16, "AxisFlag bits")}
+
+
+def _row_bytes(columns: dict[str, tuple[tuple[int, ...], type, str]]) -> int:
+    return sum(np.dtype(dtype).itemsize * math.prod(shape) for shape, dtype, _ in columns.values())
+
+
 class RunWriteError(RunFileError):
     """The run file cannot take more data: a full disk, a file-size limit, an
     I/O error. The message starts ``disk full:`` when it ran out of room."""
@@ -80,7 +96,7 @@ class _Series:
             self.datasets[name] = ds
         self.buffers: dict[str, list[np.ndarray]] = {name: [] for name in columns}
         self.chunk_rows = chunk_rows
-        self.row_bytes = sum(ds.dtype.itemsize * math.prod(ds.shape[1:]) for ds in self.datasets.values())
+        self.row_bytes = _row_bytes(columns)
         self.pending = 0
         self.rows = 0
 
@@ -124,13 +140,7 @@ class StepWriter:
             command=step.command_json(run.axis_names), status="running", t_start=math.nan, t_end=math.nan,
             record_start=math.nan, record_end=math.nan, estimated_duration=step.estimated_duration,
         )
-        n_axes = len(run.axis_names)
-        self.table = _Series(
-            g.create_group("table"),
-            {"time": ((), np.float64, "s"), "angle": ((n_axes,), np.float64, "rad"),
-             "rate": ((n_axes,), np.float64, "rad/s"), "flags": ((n_axes,), np.uint16, "AxisFlag bits")},
-            chunk_rows=TABLE_CHUNK_ROWS,
-        )
+        self.table = _Series(g.create_group("table"), _table_columns(len(run.axis_names)), chunk_rows=TABLE_CHUNK_ROWS)
         self.imus: dict[str, _Series] = {}
         for name, rate in run.imu_rates.items():
             ig = g.require_group("imu").create_group(name)
@@ -196,13 +206,6 @@ class DiscardedStep:
         pass
 
 
-TABLE_CHUNK_ROWS, IMU_CHUNK_ROWS = 1024, 8192
-IMU_COLUMNS = {"time": ((), np.float64, "s"), "counter": ((), np.int64, "1"), "gyro": ((3,), np.float64, "rad/s"),
-               "accel": ((3,), np.float64, "m/s^2"), "temperature": ((), np.float32, "degC"),
-               "status": ((), np.uint16, "device status bits, 0 = ok")}
-METADATA_ROOM = 256 * 1024  # bytes a flush may add besides the samples (object headers, B-tree nodes)
-
-
 class RunWriter:
     """Creates a run file and fills it as the run goes (or, with :meth:`resume`,
     continues an interrupted one).
@@ -232,7 +235,11 @@ class RunWriter:
         # made under a hidden name and renamed once its metadata is on disk: a kill during
         # creation leaves a stray '.NAME.partial', never a run file that does not open
         partial = self.path.with_name(f".{self.path.name}.partial")
-        self.file = h5py.File(partial, "w")
+        try:
+            self.file = h5py.File(partial, "w")
+        except BaseException:
+            self.reserve.release()
+            raise
         f = self.file
         f.attrs.update(
             format=FORMAT, format_version=FORMAT_VERSION, run_id=meta.run_id, status="running", mode=meta.mode,
@@ -302,9 +309,8 @@ class RunWriter:
     def _reserve_size(self) -> int:
         """Room for the last writes: two chunks of every series (the samples
         buffered when the run stops may straddle a chunk boundary), and metadata."""
-        table = TABLE_CHUNK_ROWS * (8 + len(self.axis_names) * (8 + 8 + 2))
-        imu = IMU_CHUNK_ROWS * sum(np.dtype(dtype).itemsize * math.prod(shape) for shape, dtype, _ in IMU_COLUMNS.values())
-        return 2 * (table + len(self.imu_rates) * imu) + 4 * METADATA_ROOM
+        table = TABLE_CHUNK_ROWS * _row_bytes(_table_columns(len(self.axis_names)))
+        return 2 * (table + len(self.imu_rates) * IMU_CHUNK_ROWS * _row_bytes(IMU_COLUMNS)) + 4 * METADATA_ROOM
 
     @classmethod
     def resume(cls, path: str | Path, plan: Plan, first_step: int, software_version: str) -> "RunWriter":

@@ -25,7 +25,7 @@ from bench.errors import BenchError, DeviceError, StepTimeout
 from bench.operator import Operator
 from bench.plan import Plan, PlanStep
 from bench.progress import Progress
-from bench.runstore import RunWriter, StepWriter
+from bench.runstore import RunWriter, RunWriteError, StepWriter
 from drivers.table.protocol import FAULT_FLAGS, AxisFlag, TableStates
 
 log = logging.getLogger("bench")
@@ -135,9 +135,9 @@ class Sequencer:
     def run(self) -> RunResult:
         status, reason = "aborted", ""
         try:
-            self.writer.start()
             # silence is measured from now: a resumed hardware run's clock does not start at 0
             started = self.clock.now()
+            self.writer.start(started)
             self._last_sample = dict.fromkeys(self.station.imus, started)
             self._last_state = started
             for imu in self.station.imus.values():
@@ -150,7 +150,7 @@ class Sequencer:
             status = "complete"
         except KeyboardInterrupt:
             reason = self.stop.reason or "interrupted by the operator (Ctrl-C)"
-        except Interrupted as exc:
+        except (Interrupted, RunWriteError) as exc:
             reason = str(exc)
         except BenchError as exc:
             reason = f"{type(exc).__name__}: {exc}"
@@ -164,9 +164,10 @@ class Sequencer:
             if self.current is not None:
                 self.current.finish("incomplete", t_end=self.clock.now())
             self._store_link_statistics()
-            self.writer.file.attrs["table_stopped"] = stopped
-            self.writer.finish(status, reason)
+            self.writer.finish(status, reason, table_stopped=stopped)
             self.progress.close()
+        if self.writer.broken:  # what the file says is what it held when the disk gave out
+            status, reason = "aborted", reason or str(self.writer.failure)
         if reason:
             log.error("run aborted: %s", reason)
         return RunResult(status, reason, self.writer.completed, stopped)
@@ -176,7 +177,7 @@ class Sequencer:
         self.current = w = self.writer.begin_step(step, self.mounts)
         t0 = self.clock.now()
         w.set(t_start=t0)
-        self.progress.step(step.index, step.name, step.estimated_start)
+        self.progress.step(step.index, step.name, step.estimated_start, stored=step.index < self.writer.first_step)
         record_start: float | None = None
         tracker = None
         if step.kind == "position":

@@ -1,0 +1,88 @@
+"""Does the time between the sessions of a resumed hardware run move the
+calibration's sigmas? In-process model, in virtual time: session 1 runs
+``calibration.yaml`` on the simulated bench until a table fault at step K;
+GAP seconds pass, in which the IMU's Gauss-Markov biases decorrelate, so
+session 2 continues on a fresh IMU state. Its stored times are either true
+(the clock counts the gap, as ``bench run --resume`` does now) or squeezed to
+1 s (as its clock did before); the data are the same. Prints the z-scores
+(estimate - truth) / sigma of all 27 parameters over the seeds.
+
+    python tests/benchmarks/resume_gap.py [K] [GAP_S] [SEEDS] [STATION]
+
+The figures are in docs/replay-and-resume.md (a resumed hardware run's clock).
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from analysis.deterministic import calibrate
+from bench.analyze import run_step_means
+from bench.assembly import build_station
+from bench.clock import VirtualClock
+from bench.operator import AutoOperator
+from bench.plan import compile_plan
+from bench.procedure import load_procedure
+from bench.resume import resume_point
+from bench.runner import run_plan
+from bench.runstore import RunWriter
+from bench.sequencer import Sequencer
+from bench.station import load_station
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def resumed_run(config, seed: int, k: int, gap: float, true_times: bool, out: Path) -> np.ndarray:
+    """z-scores of a run faulted at step ``k`` and resumed ``gap`` s later."""
+    plan = compile_plan(load_procedure(ROOT / "procedures" / "calibration.yaml"), config)
+    first = build_station(config, seed, VirtualClock())
+    fault_at = plan.steps[k].estimated_start + 3.0
+    read_states = first.table.read_states
+
+    def faulting():
+        if first.clock.now() > fault_at:
+            first.table.inject_fault("middle")
+        return read_states()
+
+    first.table.read_states = faulting
+    outcome = run_plan(plan, out, AutoOperator(), seed=seed, station=first)
+    assert outcome.result.status == "aborted", outcome.result
+    point = resume_point(outcome.path)
+    clock = VirtualClock()
+    clock.set(point.last_time + (gap if true_times else 1.0))
+    second = build_station(config, seed + 100_000, clock)  # other noise, as after minutes of drift
+    writer = RunWriter.resume(outcome.path, point.plan, point.first_step, "benchmark")
+    assert Sequencer(point.plan, second, writer, AutoOperator()).run().status == "complete"
+    second.close()
+    cal = calibrate(run_step_means(outcome.path)["imu1"])
+    truth = config.imus[0].truth
+    a, g = cal.accelerometer, cal.gyroscope
+    value = np.concatenate([a.bias, a.matrix.ravel(), g.bias, g.matrix.ravel(), np.diag(g.g_sensitivity)])
+    sigma = np.concatenate([a.bias_sigma, a.matrix_sigma.ravel(), g.bias_sigma, g.matrix_sigma.ravel(),
+                            np.diag(g.g_sensitivity_sigma)])
+    true = np.concatenate([truth.accel_bias, truth.accel_matrix.ravel(), truth.gyro_bias, truth.gyro_matrix.ravel(),
+                           np.diag(truth.g_sensitivity)])
+    return (value - true) / sigma
+
+
+def main(k: int = 14, gap: float = 900.0, seeds: int = 4, station: str | None = None) -> None:
+    logging.disable(logging.CRITICAL)
+    config = load_station(station)
+    with tempfile.TemporaryDirectory() as tmp:
+        for true_times in (False, True):
+            z = np.array([resumed_run(config, seed, k, gap, true_times, Path(tmp) / f"{true_times}-{seed}")
+                          for seed in range(1, seeds + 1)])
+            label = "true times    " if true_times else "squeezed to 1 s"
+            print(f"{label}: fault at step {k}, {gap:g} s gap, {seeds} seeds: max |z| {np.abs(z).max():.1f}, "
+                  f"beyond 3 sigma {int((np.abs(z) > 3).sum())} of {z.size}, rms z {np.sqrt(np.mean(z ** 2)):.2f}")
+
+
+if __name__ == "__main__":
+    args = sys.argv[1:]
+    main(int(args[0]) if args else 14, float(args[1]) if len(args) > 1 else 900.0,
+         int(args[2]) if len(args) > 2 else 4, args[3] if len(args) > 3 else None)
