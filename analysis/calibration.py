@@ -15,25 +15,62 @@ that the reported 1-sigma allow for a bias that drifts from step to step.
   dynamic steps, so that K, b and G are consistent by construction.
 
 ``G`` is diagonal (the paper's model) unless ``full_g=True``.
+
+Before a fit, its design is screened (:mod:`analysis.identifiability`): a
+parameter the steps cannot determine (no rate plateaus about an axis, gravity
+never turned through an axis) is not fitted; it keeps its assumed value
+(K = I, b = 0, G = 0), its sigma is NaN and a :class:`NotEstimated` names it
+and says what is missing. :func:`accelerometer_not_estimated` and
+:func:`gyro_not_estimated` give the same verdicts from the reference inputs
+alone, before anything is measured.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from analysis.least_squares import Ar1Fit, fit_ar1
+from analysis.identifiability import DesignColumn, undetermined
+from analysis.least_squares import fit_ar1
+
+# Least independent excitation (root-sum-square over the steps) for a parameter to count as determined:
+# its sigma is then at most (equation error) / excitation, e.g. 0.001 deg/s / 1 deg/s = 1000 ppm.
+RATE_EXCITATION = math.radians(1.0)  # rad/s; the Earth rate (7.3e-5 rad/s) alone is far below it
+FORCE_EXCITATION = 0.1 * 9.80665  # m/s^2
+CONSTANT_EXCITATION = 1.0  # one equation's worth, for a bias
+_AXES = "xyz"
+_FIELDS = ("matrix", "bias", "g_sensitivity")
+
+
+@dataclass(frozen=True)
+class NotEstimated:
+    """A parameter the steps did not determine, carried at ``assumed`` (SI).
+
+    ``name`` as the acceptance limits name it (``gyro.scale_factor.z``),
+    ``label`` as the summary shows it; ``field`` and ``index`` locate it in
+    :class:`TriadCalibration` (``matrix[i][j]``, ``bias[i]``, ``g_sensitivity[i][j]``)."""
+
+    name: str
+    label: str
+    field: str
+    index: tuple[int, ...]
+    assumed: float
+    reason: str
 
 
 @dataclass(frozen=True, eq=False)
 class TriadCalibration:
     """Estimated deterministic errors of one sensor triad, SI, body frame.
 
-    ``matrix`` is K (rows are sensor axes); a quantity that the data did not
-    determine (K from static data alone, G from rate data alone) is carried at
-    its assumed value with ``None`` as its sigma. ``covariances[i]`` is the
-    covariance of row i's parameters, in the order named by ``parameters``.
+    ``matrix`` is K (rows are sensor axes). A sigma is NaN where the element
+    was not estimated (see ``not_estimated`` for why); a whole sigma array is
+    None when the quantity was given to the fit rather than fitted (K in
+    :func:`fit_gyro_static`, G in :func:`fit_gyro_dynamic`); off-diagonal G
+    elements of the diagonal model are 0 with sigma 0 (not part of the model).
+    ``covariances[i]`` is the covariance of row i's estimated parameters, in
+    the order named by ``parameters[i]``.
     """
 
     matrix: np.ndarray
@@ -47,6 +84,16 @@ class TriadCalibration:
     residual_sigma: np.ndarray | None = None  # per row, one equation's error
     tau: float = 0.0  # correlation time of the equation errors, s (0: independent)
     n_equations: int = 0
+    not_estimated: tuple[NotEstimated, ...] = ()
+
+
+@dataclass(frozen=True, eq=False)
+class _Term:
+    field: str
+    index: tuple[int, ...]
+    column: DesignColumn
+    name: str
+    assumed: float
 
 
 def _check(*arrays: np.ndarray) -> int:
@@ -59,89 +106,138 @@ def _check(*arrays: np.ndarray) -> int:
     return n
 
 
-def _assemble(fit: Ar1Fit, layout: list[dict[str, tuple]], matrix0, g0, with_matrix: bool, with_g: bool) -> TriadCalibration:
-    """Collect row fits into matrices. ``layout[i]`` maps parameter name to
-    (kind, column) with kind 'k' (K[i, column]), 'b' or 'g' (G[i, column])."""
-    matrix = np.array(matrix0, dtype=float)
-    g = None if g0 is None else np.array(g0, dtype=float)
-    bias, bias_sigma = np.zeros(3), np.zeros(3)
-    matrix_sigma = np.zeros((3, 3)) if with_matrix else None
-    g_sigma = np.zeros((3, 3)) if with_g else None
-    for i, (row, names) in enumerate(zip(fit.rows, layout)):
-        std = row.std
-        for k, (kind, col) in enumerate(names.values()):
-            if kind == "k":
-                matrix[i, col], matrix_sigma[i, col] = row.beta[k], std[k]
-            elif kind == "b":
-                bias[i], bias_sigma[i] = row.beta[k], std[k]
-            else:
-                g[i, col], g_sigma[i, col] = row.beta[k], std[k]
+def _names(sensor: str, field: str, i: int, j: int | None) -> tuple[str, str]:
+    a, b = _AXES[i], None if j is None else _AXES[j]
+    if field == "bias":
+        return f"{sensor}.bias.{a}", f"{sensor} {a} bias"
+    if field == "matrix":
+        return (f"{sensor}.scale_factor.{a}", f"{sensor} {a} scale factor") if i == j else \
+               (f"{sensor}.misalignment.{a}{b}", f"{sensor} misalignment {a}{b}")
+    return f"gyro.g_sensitivity.{a}" + ("" if i == j else b), f"gyro g-sensitivity {a}{b}"
+
+
+def _term(sensor: str, field: str, i: int, j: int | None, values: np.ndarray, assumed: float) -> _Term:
+    name, label = _names(sensor, field, i, j)
+    if field == "bias":
+        column = DesignColumn(values, CONSTANT_EXCITATION, label)
+    elif field == "matrix" and sensor == "gyro":
+        column = DesignColumn(values, RATE_EXCITATION, label, f"no rate plateaus about {_AXES[j]}",
+                              f"the rate about {_AXES[j]} is the same in every step")
+    else:
+        text = f"gravity is never turned through {_AXES[j]}"
+        column = DesignColumn(values, FORCE_EXCITATION, label, text, text)
+    return _Term(field, (i,) if j is None else (i, j), column, name, assumed)
+
+
+def _accel_rows(force: np.ndarray) -> list[list[_Term]]:
+    ones = np.ones(len(force))
+    return [[_term("accel", "matrix", i, j, force[:, j], float(i == j)) for j in range(3)]
+            + [_term("accel", "bias", i, None, ones, 0.0)] for i in range(3)]
+
+
+def _gyro_rows(omega, force, full_g: bool, matrix=None, g_sensitivity=None) -> list[list[_Term]]:
+    """Rows of ``gyro = K omega + b + G force``; K (or G) given is left out of the design."""
+    ones = np.ones(len(force))
+    rows = []
+    for i in range(3):
+        row = [] if matrix is not None else [_term("gyro", "matrix", i, j, omega[:, j], float(i == j)) for j in range(3)]
+        row.append(_term("gyro", "bias", i, None, ones, 0.0))
+        if g_sensitivity is None:
+            row += [_term("gyro", "g_sensitivity", i, j, force[:, j], 0.0) for j in (range(3) if full_g else (i,))]
+        rows.append(row)
+    return rows
+
+
+def _screen(sensor: str, rows: list[list[_Term]], n: int) -> tuple[list[list[_Term]], list[NotEstimated]]:
+    """The terms each row can determine, and the others with their reasons."""
+    kept, dropped = [], []
+    for row in rows:
+        reasons = undetermined([t.column for t in row])
+        kept.append([t for k, t in enumerate(row) if k not in reasons])
+        dropped += [NotEstimated(t.name, t.column.label, t.field, t.index, t.assumed, reasons[k])
+                    for k, t in enumerate(row) if k in reasons]
+        if len(kept[-1]) >= n:
+            raise ValueError(f"{n} steps cannot determine the {len(kept[-1])} parameters of a {sensor} row")
+    if not any(kept):
+        causes = [d.reason for d in dropped if not d.reason.startswith("cannot be separated")] or [d.reason for d in dropped]
+        why = "; ".join(dict.fromkeys(causes))
+        raise ValueError(f"the steps determine no {'accelerometer' if sensor == 'accel' else 'gyroscope'} parameter: {why}")
+    return kept, dropped
+
+
+def accelerometer_not_estimated(force_ref: np.ndarray) -> tuple[NotEstimated, ...]:
+    """What :func:`fit_accelerometer` would leave not estimated, from the static
+    steps' reference specific force (n, 3) alone; ValueError where it refuses."""
+    return tuple(_screen("accel", _accel_rows(force_ref), len(force_ref))[1])
+
+
+def gyro_not_estimated(omega_ref: np.ndarray, force_ref: np.ndarray, full_g: bool = False) -> tuple[NotEstimated, ...]:
+    """What :func:`fit_gyro` would leave not estimated, from the steps' reference inputs alone."""
+    return tuple(_screen("gyro", _gyro_rows(omega_ref, force_ref, full_g), len(force_ref))[1])
+
+
+def _fit_rows(sensor: str, rows: list[list[_Term]], targets: list[np.ndarray], time: np.ndarray,
+              matrix0: np.ndarray, g0: np.ndarray | None) -> TriadCalibration:
+    """Screen, fit the determined terms of every row (the others at their assumed
+    values, moved to the target side) and collect the triad."""
+    kept, dropped = _screen(sensor, rows, len(time))
+    fitted = {t.field for row in rows for t in row}
+    values = {"matrix": np.array(matrix0, dtype=float), "bias": np.zeros(3),
+              "g_sensitivity": None if g0 is None else np.array(g0, dtype=float)}
+    sigmas = {f: (np.zeros(3 if f == "bias" else (3, 3)) if f in fitted else None) for f in _FIELDS}
+    for row in rows:
+        for t in row:
+            sigmas[t.field][t.index] = np.nan
+    designs, ys, fit_rows = [], [], []
+    for i, (row, use) in enumerate(zip(rows, kept)):
+        y = targets[i] - sum((t.assumed * t.column.values for t in row if t not in use), np.zeros(len(time)))
+        if use:
+            designs.append(np.column_stack([t.column.values for t in use]))
+            ys.append(y)
+            fit_rows.append(i)
+    fit = fit_ar1(designs, ys, time)
+    residual_sigma = np.full(3, np.nan)
+    for i, r in zip(fit_rows, fit.rows):
+        for t, beta, std in zip(kept[i], r.beta, r.std):
+            values[t.field][t.index], sigmas[t.field][t.index] = beta, std
+        residual_sigma[i] = r.sigma
     return TriadCalibration(
-        matrix=matrix, bias=bias, matrix_sigma=matrix_sigma, bias_sigma=bias_sigma, g_sensitivity=g,
-        g_sensitivity_sigma=g_sigma, parameters=tuple(tuple(names) for names in layout),
-        covariances=tuple(r.covariance for r in fit.rows), residual_sigma=np.array([r.sigma for r in fit.rows]),
-        tau=fit.tau, n_equations=fit.n,
+        matrix=values["matrix"], bias=values["bias"], matrix_sigma=sigmas["matrix"], bias_sigma=sigmas["bias"],
+        g_sensitivity=values["g_sensitivity"], g_sensitivity_sigma=sigmas["g_sensitivity"],
+        parameters=tuple(tuple(t.name for t in kept[i]) for i in fit_rows), covariances=tuple(r.covariance for r in fit.rows),
+        residual_sigma=residual_sigma, tau=fit.tau, n_equations=fit.n, not_estimated=tuple(dropped),
     )
-
-
-def _g_columns(force: np.ndarray, i: int, full_g: bool) -> tuple[np.ndarray, dict[str, tuple]]:
-    if full_g:
-        return force, {f"G{i}{j}": ("g", j) for j in range(3)}
-    return force[:, i : i + 1], {f"G{i}{i}": ("g", i)}
 
 
 def fit_accelerometer(force_ref: np.ndarray, accel: np.ndarray, time: np.ndarray) -> TriadCalibration:
     """K and b of ``accel = K force_ref + b`` from static steps (n, 3) each."""
-    n = _check(force_ref, accel, time)
-    x = np.column_stack([force_ref, np.ones(n)])
-    if np.linalg.matrix_rank(x) < 4:
-        raise ValueError("the static positions do not turn gravity through all three axes: K and b cannot be separated")
-    layout = [{f"K{i}0": ("k", 0), f"K{i}1": ("k", 1), f"K{i}2": ("k", 2), f"b{i}": ("b", None)} for i in range(3)]
-    fit = fit_ar1([x] * 3, [accel[:, i] for i in range(3)], time)
-    return _assemble(fit, layout, np.eye(3), None, with_matrix=True, with_g=False)
+    _check(force_ref, accel, time)
+    return _fit_rows("accel", _accel_rows(force_ref), [accel[:, i] for i in range(3)], time, np.eye(3), None)
 
 
 def fit_gyro_static(omega_ref, force_ref, gyro, time, matrix=None, full_g: bool = False) -> TriadCalibration:
     """b and G of ``gyro - K omega_ref = b + G force_ref`` from static steps.
 
     ``matrix`` (K) removes the Earth rate; identity when not known yet."""
-    n = _check(omega_ref, force_ref, gyro, time)
+    _check(omega_ref, force_ref, gyro, time)
     k = np.eye(3) if matrix is None else np.asarray(matrix, dtype=float)
     y = gyro - omega_ref @ k.T
-    designs, layout = [], []
-    for i in range(3):
-        cols, names = _g_columns(force_ref, i, full_g)
-        designs.append(np.column_stack([np.ones(n), cols]))
-        layout.append({f"b{i}": ("b", None), **names})
-    fit = fit_ar1(designs, [y[:, i] for i in range(3)], time)
-    return _assemble(fit, layout, k, np.zeros((3, 3)), with_matrix=False, with_g=True)
+    return _fit_rows("gyro", _gyro_rows(omega_ref, force_ref, full_g, matrix=k), [y[:, i] for i in range(3)], time, k,
+                     np.zeros((3, 3)))
 
 
 def fit_gyro_dynamic(omega_ref, force_ref, gyro, time, g_sensitivity=None) -> TriadCalibration:
     """K and b of ``gyro - G force_ref = K omega_ref + b`` from rate plateaus."""
-    n = _check(omega_ref, force_ref, gyro, time)
+    _check(omega_ref, force_ref, gyro, time)
     g = np.zeros((3, 3)) if g_sensitivity is None else np.asarray(g_sensitivity, dtype=float)
-    x = np.column_stack([omega_ref, np.ones(n)])
-    if np.linalg.matrix_rank(x) < 4:
-        raise ValueError("the rate plateaus do not turn the IMU about all three axes at two or more rates")
     y = gyro - force_ref @ g.T
-    layout = [{f"K{i}0": ("k", 0), f"K{i}1": ("k", 1), f"K{i}2": ("k", 2), f"b{i}": ("b", None)} for i in range(3)]
-    fit = fit_ar1([x] * 3, [y[:, i] for i in range(3)], time)
-    result = _assemble(fit, layout, np.eye(3), None, with_matrix=True, with_g=False)
-    return TriadCalibration(**{**result.__dict__, "g_sensitivity": g})
+    return _fit_rows("gyro", _gyro_rows(omega_ref, force_ref, False, g_sensitivity=g), [y[:, i] for i in range(3)], time,
+                     np.eye(3), g)
 
 
 def fit_gyro(omega_ref, force_ref, gyro, time, full_g: bool = False) -> TriadCalibration:
     """K, b and G of ``gyro = K omega_ref + b + G force_ref`` over static and
     rate steps together (rows of all steps stacked)."""
-    n = _check(omega_ref, force_ref, gyro, time)
-    designs, layout = [], []
-    for i in range(3):
-        cols, names = _g_columns(force_ref, i, full_g)
-        x = np.column_stack([omega_ref, np.ones(n), cols])
-        if np.linalg.matrix_rank(x) < x.shape[1]:
-            raise ValueError("the steps do not determine K, b and G together: they need static positions and rates about every axis")
-        designs.append(x)
-        layout.append({f"K{i}0": ("k", 0), f"K{i}1": ("k", 1), f"K{i}2": ("k", 2), f"b{i}": ("b", None), **names})
-    fit = fit_ar1(designs, [gyro[:, i] for i in range(3)], time)
-    return _assemble(fit, layout, np.eye(3), np.zeros((3, 3)), with_matrix=True, with_g=True)
+    _check(omega_ref, force_ref, gyro, time)
+    return _fit_rows("gyro", _gyro_rows(omega_ref, force_ref, full_g), [gyro[:, i] for i in range(3)], time, np.eye(3),
+                     np.zeros((3, 3)))

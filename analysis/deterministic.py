@@ -14,12 +14,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from analysis.calibration import TriadCalibration, fit_accelerometer, fit_gyro, fit_gyro_dynamic, fit_gyro_static
+from analysis.calibration import (
+    NotEstimated, TriadCalibration, accelerometer_not_estimated, fit_accelerometer, fit_gyro, fit_gyro_dynamic, fit_gyro_static,
+    gyro_not_estimated,
+)
 from analysis.error_model import ImuErrorModel, compensate
 
 STATIC, DYNAMIC = "static", "dynamic"
 MIN_STATIC = 9  # positions for the 12 accelerometer parameters with redundancy to judge the errors
-MIN_DYNAMIC = 6  # plateaus: at least two rates about each axis
 
 
 @dataclass(frozen=True, eq=False)
@@ -44,6 +46,11 @@ class Calibration:
     n_static: int
     n_dynamic: int
 
+    @property
+    def not_estimated(self) -> tuple[NotEstimated, ...]:
+        """The parameters the steps did not determine (kept at their assumed values), with reasons."""
+        return self.accelerometer.not_estimated + self.gyroscope.not_estimated
+
     def model(self) -> ImuErrorModel:
         """The estimated deterministic error model, ready for :func:`compensate`."""
         g = self.gyroscope.g_sensitivity
@@ -62,28 +69,41 @@ def _stack(steps: list[StepMeans]) -> tuple[np.ndarray, ...]:
     return tuple(np.array([getattr(s, f) for s in steps]) for f in ("omega_ref", "force_ref", "gyro", "accel", "time"))
 
 
-def calibrate(steps: list[StepMeans], full_g: bool = False) -> Calibration:
+def _static_steps(steps: list[StepMeans]) -> list[StepMeans]:
     static = [s for s in steps if s.kind == STATIC]
-    dynamic = [s for s in steps if s.kind == DYNAMIC]
     if len(static) < MIN_STATIC:
         raise NotEnoughData(
             f"found {len(static)} static position(s); the accelerometer calibration needs at least {MIN_STATIC} "
             "with gravity along every axis in both directions"
         )
-    w_s, f_s, g_s, a_s, t_s = _stack(static)
+    return static
+
+
+def calibrate(steps: list[StepMeans], full_g: bool = False) -> Calibration:
+    """The accelerometers from the static steps, the gyroscopes from all steps
+    together; what the steps cannot determine is reported as not estimated
+    (:attr:`Calibration.not_estimated`), never fitted."""
+    w_s, f_s, _, a_s, t_s = _stack(_static_steps(steps))
+    w, f, g, _, t = _stack(steps)
     try:
         accel = fit_accelerometer(f_s, a_s, t_s)
+        gyro = fit_gyro(w, f, g, t, full_g)
     except ValueError as exc:
         raise NotEnoughData(str(exc)) from None
-    if len(dynamic) >= MIN_DYNAMIC:
-        w_d, f_d, g_d, _, t_d = _stack(dynamic)
-        try:
-            gyro = fit_gyro(np.vstack([w_s, w_d]), np.vstack([f_s, f_d]), np.vstack([g_s, g_d]), np.concatenate([t_s, t_d]), full_g)
-        except ValueError as exc:
-            raise NotEnoughData(str(exc)) from None
-    else:
-        gyro = fit_gyro_static(w_s, f_s, g_s, t_s, full_g=full_g)
-    return Calibration(accel, gyro, len(static), len(dynamic))
+    return Calibration(accel, gyro, len(w_s), len(steps) - len(w_s))
+
+
+def not_estimated(steps: list[StepMeans], full_g: bool = False) -> tuple[NotEstimated, ...]:
+    """What :func:`calibrate` would report as not estimated, from the steps'
+    reference inputs and kinds alone (their outputs are not used), so that a
+    procedure can be judged before it runs; raises :class:`NotEnoughData`
+    where :func:`calibrate` would refuse."""
+    _, f_s, _, _, _ = _stack(_static_steps(steps))
+    w, f, _, _, _ = _stack(steps)
+    try:
+        return accelerometer_not_estimated(f_s) + gyro_not_estimated(w, f, full_g)
+    except ValueError as exc:
+        raise NotEnoughData(str(exc)) from None
 
 
 def fit_gyro_parts(steps: list[StepMeans], full_g: bool = False) -> tuple[TriadCalibration, TriadCalibration]:

@@ -48,7 +48,6 @@ class Ar1Fit:
     rows: tuple[RowFit, ...]
     tau: float  # s, 0 for independent errors
     n: int
-    p: int
 
 
 def _whitener(t: np.ndarray, tau: float):
@@ -62,24 +61,27 @@ def _whitener(t: np.ndarray, tau: float):
 def fit_ar1(designs: list[np.ndarray], targets: list[np.ndarray], t: np.ndarray, taus: np.ndarray = TAU_GRID) -> Ar1Fit:
     """GLS fit of ``targets[i] = designs[i] @ beta_i + e_i`` for each row i.
 
-    ``designs[i]`` (n, p), ``targets[i]`` (n,), ``t`` (n,) the time of each
-    equation, s. Requires n > p.
+    ``designs[i]`` (n, p_i), ``targets[i]`` (n,), ``t`` (n,) the time of each
+    equation, s. Rows may have different parameter counts; each needs n > p_i.
     """
-    n, p = designs[0].shape
-    if n <= p:
-        raise ValueError(f"{n} equations cannot determine {p} parameters")
+    n = len(t)
+    for x in designs:
+        if n <= x.shape[1]:
+            raise ValueError(f"{n} equations cannot determine {x.shape[1]} parameters")
+    # every row's design and target side by side, so that one triangular solve whitens them all
+    stacked = np.column_stack([a for x, y in zip(designs, targets) for a in (x, y)])
+    edges = np.cumsum([0] + [x.shape[1] + 1 for x in designs])
     best = None
     for tau in taus:
         chol = _whitener(t, tau)
         logdet_v = 0.0 if chol is None else 2.0 * np.log(np.diag(chol)).sum()
+        white = stacked if chol is None else solve_triangular(chol, stacked, lower=True, check_finite=False)
         total, rows = 0.0, []
-        for x, y in zip(designs, targets):
-            if chol is not None:
-                x = solve_triangular(chol, x, lower=True)
-                y = solve_triangular(chol, y, lower=True)
-            xtx = x.T @ x
-            factor = cho_factor(xtx)
-            beta = cho_solve(factor, x.T @ y)
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            x, y = white[:, lo:hi - 1], white[:, hi - 1]
+            p = x.shape[1]
+            factor = cho_factor(x.T @ x, check_finite=False)
+            beta = cho_solve(factor, x.T @ y, check_finite=False)
             rss = float(np.sum((y - x @ beta) ** 2))
             sigma2 = max(rss / (n - p), 1e-300)
             # restricted log-likelihood up to a constant
@@ -88,12 +90,12 @@ def fit_ar1(designs: list[np.ndarray], targets: list[np.ndarray], t: np.ndarray,
         if best is None or total > best[0]:
             best = (total, tau, rows)
     _, tau, rows = best
-    # sigma^2 is itself estimated from n - p residuals: the standardised error is then
-    # Student-t, of variance (n - p) / (n - p - 2); widen so that 1 sigma is its standard deviation
-    dof = n - p
-    widen = dof / (dof - 2) if dof > 2 else 1.0
     fits = []
     for (beta, sigma2, factor), x, y in zip(rows, designs, targets):
-        cov = widen * sigma2 * cho_solve(factor, np.eye(p))
+        # sigma^2 is itself estimated from n - p residuals: the standardised error is then
+        # Student-t, of variance (n - p) / (n - p - 2); widen so that 1 sigma is its standard deviation
+        dof = n - x.shape[1]
+        widen = dof / (dof - 2) if dof > 2 else 1.0
+        cov = widen * sigma2 * cho_solve(factor, np.eye(x.shape[1]))
         fits.append(RowFit(beta, cov, float(np.sqrt(sigma2)), y - x @ beta))
-    return Ar1Fit(tuple(fits), float(tau), n, p)
+    return Ar1Fit(tuple(fits), float(tau), n)

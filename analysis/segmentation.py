@@ -14,7 +14,8 @@ smooth even when the IMU is noisy, in 0.1 s blocks:
    rather than the measured motion does not show it) and one block from the end;
 3. a rate plateau is shortened to a whole number of revolutions, when it
    holds one, so that Earth rate and gravity across the axis average out;
-4. segments shorter than ``min_duration`` after trimming are dropped.
+4. segments shorter than ``min_duration`` after trimming, or left with
+   fewer than two samples, are dropped (never one of non-positive length).
 
 A segment is static when its mean reference rate is below ``static_rate``
 (Earth rate is 0.004 deg/s), a rate plateau otherwise. Units SI.
@@ -100,4 +101,6 @@ def _trim(time, first, stop, rate, at_rest, settle, min_duration, dt) -> Segment
             t1 = t0 + turns * period - dt
     lo = int(np.searchsorted(time, t0, side="left"))
     hi = int(np.searchsorted(time, t1, side="right"))
+    if hi - lo < 2:
+        return None
     return Segment("static" if at_rest else "dynamic", float(time[lo]), float(time[hi - 1]), lo, hi, rate)

@@ -3,8 +3,9 @@
 For every completed position, wait and rate step with a record window, the
 mean IMU outputs inside the window and the mean reference inputs computed
 from the recorded table state, the step's mount and the run's site; then the
-calibration of every IMU, written as ``calibration.json`` and stored in the
-run file.
+calibration of every IMU, written as ``calibration.json`` with its C header
+``calibration.h`` and stored in the run's analysis store. Only a complete
+run is analysed.
 """
 
 from __future__ import annotations
@@ -22,9 +23,8 @@ from analysis.kinematics import AxisChain
 from analysis.reference import body_inputs, step_reference
 from bench import __version__
 from bench.errors import RunFileError
-from bench.runstore import RunReader, write_analysis
-from bench.files import write_json_atomic
-from reports.calibration_file import calibration_document
+from bench.runstore import RunReader, dut_serials, is_being_written, read_run_info, write_analysis
+from reports.calibration_file import calibration_document, write_calibration
 
 STATIC_RATE = math.radians(1e-3)  # rad/s: a step whose table turns slower than this is static
 
@@ -74,9 +74,13 @@ def run_truth(path) -> dict[str, dict[str, np.ndarray]]:
 
 
 def run_identity(path) -> tuple[str, dict[str, str]]:
-    """The run's id and its {imu: DUT serial}."""
+    """The run's id and its {imu: DUT serial} (every IMU has one)."""
     with RunReader(path) as run:
-        return str(run.attrs["run_id"]), json.loads(run.attrs["dut_serials"])
+        serials = dut_serials(run.attrs["dut_serials"], path)
+        unnamed = [name for name in run.imu_names if name not in serials]
+        if unnamed:
+            raise RunFileError(f"{path}: attribute dut_serials names no serial for {', '.join(unnamed)}")
+        return str(run.attrs["run_id"]), serials
 
 
 @dataclass(frozen=True)
@@ -86,23 +90,39 @@ class DutCalibration:
     calibration: Calibration
     residuals: Residuals
     path: Path  # the calibration.json written
+    header: Path  # its calibration.h
+
+
+def check_complete(path) -> None:
+    """Refuse a run that did not complete: its steps are not the procedure's,
+    and a calibration from them would be taken for the procedure's result."""
+    info = read_run_info(path)
+    if info.status == "running" and is_being_written(path):
+        raise RunFileError(f"{path}: the run is still being written by another process; analyse it once it has ended")
+    if info.status != "complete":
+        raise RunFileError(f"{path}: the run is {info.shown_status}, not complete: it cannot be analysed "
+                           f"(resume it with bench run --resume {path})")
 
 
 def analyze_run(path, out_dir=None, full_g: bool = False) -> list[DutCalibration]:
-    """Calibrate every IMU of a stored run: write ``OUT/SERIAL/calibration.json``
-    (OUT defaults to the run file's name without ``.h5``) and store the result
-    under ``/analysis/calibration/IMU`` in the run file."""
+    """Calibrate every IMU of a complete run: write ``OUT/SERIAL/calibration.json``
+    and ``calibration.h`` (OUT defaults to the run file's name without
+    ``.h5``; SERIAL is the serial's safe file name) and store the result in the
+    run's analysis store. Every IMU is calibrated before anything is written,
+    so a refusal (:class:`NotEnoughData`) leaves no file behind."""
     path = Path(path)
+    check_complete(path)
     run_id, serials = run_identity(path)
     out_dir = Path(out_dir) if out_dir is not None else path.with_suffix("")
-    results = []
+    done = []
     for imu, steps in run_step_means(path).items():
         cal = calibrate(steps, full_g=full_g)
-        res = residuals(cal, steps)
-        doc = calibration_document(cal, serials[imu], run_id, __version__)
-        json_path = write_json_atomic(out_dir / serials[imu] / "calibration.json", doc)
+        done.append((imu, steps, cal, residuals(cal, steps), calibration_document(cal, serials[imu], run_id, __version__)))
+    results = []
+    for imu, steps, cal, res, doc in done:
         write_analysis(path, "calibration", imu, _analysis_attrs(cal, res, doc), _step_table(steps))
-        results.append(DutCalibration(imu, serials[imu], cal, res, json_path))
+        json_path, header = write_calibration(out_dir, doc)
+        results.append(DutCalibration(imu, serials[imu], cal, res, json_path, header))
     return results
 
 

@@ -13,6 +13,7 @@ reference is the true angular rate (Earth rate included) and specific force;
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,12 +23,16 @@ from analysis.deterministic import DYNAMIC, StepMeans, calibrate, residuals
 from analysis.earth import normal_gravity
 from analysis.segmentation import Segment, find_segments
 from bench.errors import ConfigError
+from bench.names import check_serial
 
 _D, _G0 = math.pi / 180.0, 9.80665
 COLUMNS = (
     "time_s", "gyro_x_dps", "gyro_y_dps", "gyro_z_dps", "accel_x_g", "accel_y_g", "accel_z_g",
     "ref_gyro_x_dps", "ref_gyro_y_dps", "ref_gyro_z_dps", "ref_accel_x_g", "ref_accel_y_g", "ref_accel_z_g",
 )
+MAX_SAMPLE_INTERVAL = 0.5  # s: an IMU recording sampled slower than 2 Hz is taken for a time column in another unit
+LATITUDE_LIMIT = 90.0  # deg
+HEIGHT_RANGE = (-500.0, 10_000.0)  # m: from below the Dead Sea shore (-430 m) to above any laboratory
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,14 +47,50 @@ class Recording:
     ref_force: np.ndarray
 
 
+def _data_lines(path: Path):
+    """(1-based file line, text) of every data row, as :func:`numpy.loadtxt`
+    sees them: after the header, blank and ``#`` comment lines skipped."""
+    with open(path, encoding="utf-8-sig") as f:
+        next(f, None)
+        for number, line in enumerate(f, start=2):
+            text = line.split("#", 1)[0].rstrip("\r\n")
+            if text:
+                yield number, text
+
+
+def _line_of_row(path: Path, row: int) -> int:
+    """The file line of data row ``row`` (0-based)."""
+    for k, (number, _) in enumerate(_data_lines(path)):
+        if k == row:
+            return number
+    return row + 2
+
+
+def _bad_cell(path: Path, names: list[str]) -> ConfigError:
+    """The first cell that is not a number, or row with too few cells, named by file line and column."""
+    name = str(path)
+    for number, text in _data_lines(path):
+        cells = text.split(",")
+        if len(cells) < len(names):
+            return ConfigError(name, number, "", f"{len(cells)} cell(s), expected {len(names)} as in the header")
+        for column in COLUMNS:
+            cell = cells[names.index(column)].strip()
+            try:
+                float(cell)
+            except ValueError:
+                return ConfigError(name, number, column, f"{cell[:40]!r} is not a number")
+    return ConfigError(name, None, "", "not a table of numbers")
+
+
 def read_recording(path: str | Path) -> Recording:
-    """Read and check a recording CSV; errors name the file, the line and the column."""
+    """Read and check a recording CSV; errors name the file, its 1-based line
+    (the header is line 1) and the column. A UTF-8 byte-order mark is accepted."""
     path = Path(path)
     name = str(path)
     try:
-        with open(path, encoding="utf-8") as f:
+        with open(path, encoding="utf-8-sig") as f:
             header = f.readline()
-    except OSError as exc:
+    except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(name, None, "", f"cannot be read: {exc}") from None
     names = [h.strip() for h in header.strip().split(",")]
     missing = [c for c in COLUMNS if c not in names]
@@ -59,22 +100,44 @@ def read_recording(path: str | Path) -> Recording:
     if dupes:
         raise ConfigError(name, 1, "header", f"column(s) given twice: {', '.join(sorted(dupes))}")
     try:
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, usecols=[names.index(c) for c in COLUMNS])
-    except ValueError as exc:
-        raise ConfigError(name, None, "", f"not a table of numbers: {exc}") from None
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "input contained no data": said below, with the line
+            data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, usecols=[names.index(c) for c in COLUMNS],
+                              encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(name, None, "", f"cannot be read: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except ValueError:
+        raise _bad_cell(path, names) from None
     if len(data) < 2:
         raise ConfigError(name, 2, "", "the recording holds fewer than two rows")
     bad = ~np.isfinite(data)
     if bad.any():
         row, col = map(int, np.argwhere(bad)[0])
-        raise ConfigError(name, row + 2, COLUMNS[col], f"not a finite number (NaN or infinite) in {int(bad.any(axis=1).sum())} row(s)")
+        raise ConfigError(name, _line_of_row(path, row), COLUMNS[col],
+                          f"not a finite number (NaN or infinite) in {int(bad.any(axis=1).sum())} row(s)")
     steps = np.diff(data[:, 0])
     if np.any(steps <= 0):
         row = int(np.nonzero(steps <= 0)[0][0]) + 1
         what = "repeats" if steps[row - 1] == 0 else "goes backwards from"
-        raise ConfigError(name, row + 2, "time_s", f"time {what} the previous row ({data[row - 1, 0]!r} -> {data[row, 0]!r}); "
-                                                    "it must increase strictly")
+        raise ConfigError(name, _line_of_row(path, row), "time_s", f"time {what} the previous row ({float(data[row - 1, 0])!r} -> "
+                                                                   f"{float(data[row, 0])!r}); it must increase strictly")
+    interval, span = float(np.median(steps)), float(data[-1, 0] - data[0, 0])
+    if interval > MAX_SAMPLE_INTERVAL:
+        raise ConfigError(name, None, "time_s", f"the median sample interval is {interval:g} s ({1 / interval:.3g} Hz) over "
+                                                f"{span:g} s: time_s looks like milliseconds (or another unit); "
+                                                f"it must be in seconds, sampled at {1 / MAX_SAMPLE_INTERVAL:g} Hz or faster")
     return Recording(name, data[:, 0], data[:, 1:4] * _D, data[:, 4:7] * _G0, data[:, 7:10] * _D, data[:, 10:13] * _G0)
+
+
+def check_site(where: str, latitude_deg: float | None, height_m: float) -> None:
+    """Refuse a site that is not on Earth: latitude finite within +-90 deg,
+    height finite within :data:`HEIGHT_RANGE`."""
+    if latitude_deg is not None and not (math.isfinite(latitude_deg) and abs(latitude_deg) <= LATITUDE_LIMIT):
+        raise ConfigError(where, None, "--latitude", f"{latitude_deg!r} deg is not a latitude; expected a number from "
+                                                     f"-{LATITUDE_LIMIT:g} to {LATITUDE_LIMIT:g} deg")
+    if not (math.isfinite(height_m) and HEIGHT_RANGE[0] <= height_m <= HEIGHT_RANGE[1]):
+        raise ConfigError(where, None, "--height", f"{height_m!r} m is not a site height; expected a number from "
+                                                   f"{HEIGHT_RANGE[0]:g} to {HEIGHT_RANGE[1]:g} m")
 
 
 def step_means(rec: Recording, segments: list[Segment]) -> list[StepMeans]:
@@ -102,13 +165,16 @@ def _axis_name(rate: np.ndarray) -> str:
 
 def analyze_recording(path, out_dir=None, latitude_deg=None, height_m=0.0, full_g=False, dut="recording", report=print):
     """``bench analyze RECORDING.csv``: segment, calibrate, write
-    ``OUT/DUT/calibration.json``. ``report`` receives the segments found and
-    warnings; raises :class:`NotEnoughData` when the recording cannot be calibrated."""
+    ``OUT/DUT/calibration.json`` and ``calibration.h``. The DUT serial and
+    the site are checked before the file is read. ``report`` receives the
+    segments found and warnings; raises :class:`NotEnoughData` when the
+    recording cannot be calibrated."""
     from bench import __version__
     from bench.analyze import DutCalibration
-    from bench.files import write_json_atomic
-    from reports.calibration_file import calibration_document
+    from reports.calibration_file import calibration_document, write_calibration
 
+    check_serial(dut, "DUT serial (--dut)")
+    check_site(str(path), latitude_deg, height_m)
     rec = read_recording(path)
     segments = find_segments(rec.time, rec.ref_rate, rec.ref_force)
     report(describe_segments(segments))
@@ -123,8 +189,8 @@ def analyze_recording(path, out_dir=None, latitude_deg=None, height_m=0.0, full_
     cal = calibrate(steps, full_g=full_g)
     out = Path(out_dir) if out_dir is not None else Path(path).with_suffix("")
     doc = calibration_document(cal, dut, f"recording:{Path(path).name}", __version__)
-    json_path = write_json_atomic(out / dut / "calibration.json", doc)
-    return DutCalibration("imu", dut, cal, residuals(cal, steps), json_path)
+    json_path, header = write_calibration(out, doc)
+    return DutCalibration("imu", dut, cal, residuals(cal, steps), json_path, header)
 
 
 def write_recording(path: str | Path, time, gyro, accel, ref_rate, ref_force) -> None:

@@ -1,29 +1,60 @@
-"""``calibration.json``: the design's contract for a DUT's calibration.
+"""``calibration.json`` and its C header: the design's contract for a DUT's calibration.
 
 ```
 {"format": "bench-calibration", "version": 1, "dut": ..., "run_id": ..., "software_version": ...,
+ "model": ..., "units": {...},
  "accelerometer": {"bias", "matrix", "bias_sigma", "matrix_sigma"},
- "gyroscope": {"bias", "matrix", "g_sensitivity", "bias_sigma", "matrix_sigma", "g_sensitivity_sigma"}}
+ "gyroscope": {"bias", "matrix", "g_sensitivity", "bias_sigma", "matrix_sigma", "g_sensitivity_sigma"},
+ "not_estimated": [{"parameter", "label", "triad", "field", "index", "assumed", "reason"}, ...]}
 ```
 
 SI units (m/s^2, rad/s, rad/s per m/s^2); ``matrix`` is K in ``output = K @ true
-+ bias (+ G @ specific_force)``. A quantity the data did not determine (the
-gyro K from static positions alone) keeps its assumed value (identity) and
-has ``null`` sigmas. Files are written atomically: a reader never sees half
-a file.
++ bias (+ G @ specific_force)``. A parameter the data did not determine keeps
+its assumed value (identity, zero), its sigma is ``null`` and
+``not_estimated`` says why; a sigma array none of whose elements was
+estimated is ``null`` as a whole (as version 1 always wrote the gyro K of a
+static-only calibration). ``model``, ``units`` and ``not_estimated`` are
+additions within version 1: a reader of the earlier files ignores them.
+docs/calibration.md has the details.
+
+:func:`write_calibration` writes ``calibration.json`` and ``calibration.h``
+together, each atomically (:mod:`bench.files`).
 """
 
 from __future__ import annotations
 
 import json
+import re
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 from analysis.deterministic import Calibration
 from analysis.error_model import ImuErrorModel
+from bench.files import json_text, write_json_atomic, write_text_atomic
+from bench.names import safe_filename
 
 FORMAT, VERSION = "bench-calibration", 1
+MODEL = "output = K @ true + bias (+ G @ specific_force for the gyroscope)"
+UNITS = {
+    "accelerometer": {"bias": "m/s^2", "matrix": "1", "true": "specific force, m/s^2"},
+    "gyroscope": {"bias": "rad/s", "matrix": "1", "g_sensitivity": "rad/s per m/s^2", "true": "angular rate, rad/s",
+                  "specific_force": "m/s^2"},
+    "frame": "IMU body frame as printed on the unit; rows of K are sensor axes",
+    "scale_factor_ppm": "(K[i][i] - 1) * 1e6", "misalignment_mrad": "K[i][j] * 1e3",
+}
+_TRIADS = (("accelerometer", "accel"), ("gyroscope", "gyro"))
+
+
+def _sigma_list(x):
+    """Sigmas as JSON: NaN (not estimated) as null, and null for the whole when none was estimated."""
+    if x is None:
+        return None
+    x = np.asarray(x, dtype=float)
+    if np.isnan(x).all():
+        return None
+    return [None if np.isnan(v) else float(v) for v in x] if x.ndim == 1 else [_sigma_list(row) or [None] * 3 for row in x]
 
 
 def _list(x):
@@ -34,12 +65,26 @@ def calibration_document(cal: Calibration, dut: str, run_id: str, software_versi
     a, g = cal.accelerometer, cal.gyroscope
     return {
         "format": FORMAT, "version": VERSION, "dut": dut, "run_id": run_id, "software_version": software_version,
-        "accelerometer": {"bias": _list(a.bias), "matrix": _list(a.matrix), "bias_sigma": _list(a.bias_sigma),
-                          "matrix_sigma": _list(a.matrix_sigma)},
+        "model": MODEL, "units": UNITS,
+        "accelerometer": {"bias": _list(a.bias), "matrix": _list(a.matrix), "bias_sigma": _sigma_list(a.bias_sigma),
+                          "matrix_sigma": _sigma_list(a.matrix_sigma)},
         "gyroscope": {"bias": _list(g.bias), "matrix": _list(g.matrix), "g_sensitivity": _list(g.g_sensitivity),
-                      "bias_sigma": _list(g.bias_sigma), "matrix_sigma": _list(g.matrix_sigma),
-                      "g_sensitivity_sigma": _list(g.g_sensitivity_sigma)},
+                      "bias_sigma": _sigma_list(g.bias_sigma), "matrix_sigma": _sigma_list(g.matrix_sigma),
+                      "g_sensitivity_sigma": _sigma_list(g.g_sensitivity_sigma)},
+        "not_estimated": [
+            {"parameter": n.name, "label": n.label, "triad": key, "field": n.field, "index": list(n.index), "assumed": n.assumed,
+             "reason": n.reason}
+            for key, triad in (("accelerometer", a), ("gyroscope", g)) for n in triad.not_estimated
+        ],
     }
+
+
+def write_calibration(folder: str | Path, doc: dict) -> tuple[Path, Path]:
+    """``FOLDER/SAFE_SERIAL/calibration.json`` and ``calibration.h`` (the header
+    carries the CRC-32 of exactly this JSON text); returns both paths."""
+    folder = Path(folder) / safe_filename(str(doc["dut"]))
+    json_path = write_json_atomic(folder / "calibration.json", doc)
+    return json_path, write_text_atomic(folder / "calibration.h", c_header(doc))
 
 
 def read_calibration(path: str | Path) -> ImuErrorModel:
@@ -57,30 +102,74 @@ def model_from_document(doc: dict) -> ImuErrorModel:
                          g_sensitivity=g["g_sensitivity"] if g.get("g_sensitivity") is not None else np.zeros((3, 3)))
 
 
+def _c_comment(text) -> str:
+    """``text`` safe inside a C comment: printable ASCII, no comment end."""
+    return "".join(c if " " <= c <= "~" else "?" for c in str(text)).replace("/*", "/ *").replace("*/", "* /")
+
+
+def _c_number(x: float, single: bool) -> str:
+    """A C floating literal: 17 significant digits for double (exact), 9 and ``f`` for float."""
+    text = f"{x:.9g}" if single else f"{x:.17g}"
+    return text + ("" if any(c in text for c in ".e") else ".0") + ("f" if single else "")
+
+
+def c_prefix(dut: str) -> str:
+    """The C name prefix of a DUT's constants: ``BENCH_`` and its serial's safe
+    file name in upper case, other characters as ``_`` (``SIM-0001`` -> ``BENCH_SIM_0001``)."""
+    return "BENCH_" + re.sub(r"[^A-Za-z0-9]", "_", safe_filename(str(dut))).upper()
+
+
+def calibration_crc32(doc: dict) -> int:
+    """CRC-32 (IEEE 802.3, as zlib and most firmware libraries compute it) of
+    the document's ``calibration.json`` text, UTF-8."""
+    return zlib.crc32(json_text(doc).encode("utf-8"))
+
+
 def c_header(doc: dict) -> str:
     """A C header with a calibration's matrices and biases, SI, for firmware.
 
-    Compensation: ``f = K_A_INV (a - B_A)``, ``w = K_G_INV (g - B_G - G_SENS f)``."""
-    import numpy as np
-
+    Every name starts with :func:`c_prefix` so that the headers of several
+    DUTs can be included in one translation unit; each array comes as
+    ``double`` and as ``float`` (suffix ``_F``). ``PREFIX_FORMAT_VERSION`` and
+    ``PREFIX_CRC32`` (:func:`calibration_crc32`) let firmware check that it
+    holds the calibration it was given; the include guard holds the CRC too,
+    so two DUTs whose prefixes collide fail to compile instead of one header
+    being skipped. Parameters that were not estimated are listed in the
+    opening comment. Compensation: ``f = K_A_INV (a - B_A)``, ``w = K_G_INV (g - B_G - G_SENS f)``."""
+    prefix, crc = c_prefix(doc["dut"]), calibration_crc32(doc)
     a, g = doc["accelerometer"], doc["gyroscope"]
-    guard = "BENCH_CALIBRATION_" + "".join(c if c.isalnum() else "_" for c in str(doc["dut"])).upper() + "_H"
-
-    def vec(name, v):
-        return f"static const double {name}[3] = {{{', '.join(f'{x:.17g}' for x in v)}}};"
-
-    def mat(name, m):
-        rows = ",\n    ".join("{" + ", ".join(f"{x:.17g}" for x in row) + "}" for row in np.asarray(m, dtype=float))
-        return f"static const double {name}[3][3] = {{\n    {rows}\n}};"
-
     gs = g["g_sensitivity"] if g.get("g_sensitivity") is not None else np.zeros((3, 3))
+    arrays = [("K_A", a["matrix"]), ("K_A_INV", np.linalg.inv(a["matrix"])), ("B_A", a["bias"]),
+              ("K_G", g["matrix"]), ("K_G_INV", np.linalg.inv(g["matrix"])), ("B_G", g["bias"]), ("G_SENS", gs)]
+    symbol = {("accelerometer", "matrix"): "K_A", ("accelerometer", "bias"): "B_A", ("gyroscope", "matrix"): "K_G",
+              ("gyroscope", "bias"): "B_G", ("gyroscope", "g_sensitivity"): "G_SENS"}
+
+    def array(name, value, single: bool):
+        v = np.asarray(value, dtype=float)
+        decl = f"static const {'float' if single else 'double'} {prefix}_{name}{'_F' if single else ''}"
+        if v.ndim == 1:
+            return f"{decl}[3] = {{{', '.join(_c_number(x, single) for x in v)}}};"
+        rows = ",\n    ".join("{" + ", ".join(_c_number(x, single) for x in row) + "}" for row in v)
+        return f"{decl}[3][3] = {{\n    {rows}\n}};"
+
+    missing = [f" *   {_c_comment(n['label'])}: {prefix}_{symbol[n['triad'], n['field']]}"
+               f"{''.join(f'[{i}]' for i in n['index'])} = {n['assumed']:g} assumed: {_c_comment(n['reason'])}"
+               for n in doc.get("not_estimated", [])]
+    guard = f"{prefix}_CALIBRATION_{crc:08X}_H"
     return "\n".join([
-        f"/* IMU calibration of DUT {doc['dut']}, run {doc['run_id']}, bench {doc['software_version']}.",
+        f"/* IMU calibration of DUT {_c_comment(doc['dut'])}, run {_c_comment(doc['run_id'])}, "
+        f"bench {_c_comment(doc['software_version'])}.",
         " * SI units: specific force m/s^2, angular rate rad/s, body frame.",
         " * Model: a = K_A f + B_A;  g = K_G w + B_G + G_SENS f.",
-        " * Compensation: f = K_A_INV (a - B_A);  w = K_G_INV (g - B_G - G_SENS f). */",
+        " * Compensation: f = K_A_INV (a - B_A);  w = K_G_INV (g - B_G - G_SENS f).",
+        f" * Every name is prefixed {prefix}_; *_F are the float versions of the double arrays.",
+        f" * {prefix}_CRC32 is the CRC-32 (IEEE, as zlib) of the calibration.json written with this header.",
+        *([" * NOT ESTIMATED (the data did not determine them; they hold their assumed values):", *missing]
+          if missing else [" * Every parameter was estimated."]),
+        " */",
         f"#ifndef {guard}", f"#define {guard}", "",
-        mat("K_A", a["matrix"]), mat("K_A_INV", np.linalg.inv(a["matrix"])), vec("B_A", a["bias"]), "",
-        mat("K_G", g["matrix"]), mat("K_G_INV", np.linalg.inv(g["matrix"])), vec("B_G", g["bias"]), mat("G_SENS", gs), "",
+        f"#define {prefix}_FORMAT_VERSION {int(doc['version'])}", f"#define {prefix}_CRC32 0x{crc:08X}UL", "",
+        *[array(name, value, False) for name, value in arrays], "",
+        *[array(name, value, True) for name, value in arrays], "",
         f"#endif /* {guard} */", "",
     ])

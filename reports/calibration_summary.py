@@ -14,36 +14,49 @@ _AXES = "xyz"
 
 def _pm(value: float, sigma, fmt: str) -> str:
     text = format(value, fmt)
-    return f"{text} ± {format(sigma, fmt)}" if sigma is not None else f"{text} (not estimated)"
+    return f"{text} ± {format(sigma, fmt)}" if sigma is not None else f"{text} (given)"
+
+
+def _sigma(sigmas, index, factor: float):
+    """The sigma in display units; None for a quantity given to the fit (no sigma array)."""
+    return None if sigmas is None else sigmas[index] * factor
 
 
 def _triad_rows(name: str, matrix, matrix_sigma, bias, bias_sigma, bias_factor: float, bias_unit: str, bias_fmt: str):
     rows = []
     for i, ax in enumerate(_AXES):
-        rows.append((f"{name} {ax} bias", _pm(bias[i] * bias_factor, bias_sigma[i] * bias_factor, bias_fmt), bias_unit))
+        rows.append((f"{name} {ax} bias", bias[i] * bias_factor, _sigma(bias_sigma, i, bias_factor), bias_fmt, bias_unit))
     for i, ax in enumerate(_AXES):
-        sig = None if matrix_sigma is None else matrix_sigma[i, i] * 1e6
-        rows.append((f"{name} {ax} scale factor", _pm((matrix[i, i] - 1) * 1e6, sig, ".1f"), "ppm"))
+        rows.append((f"{name} {ax} scale factor", (matrix[i, i] - 1) * 1e6, _sigma(matrix_sigma, (i, i), 1e6), ".1f", "ppm"))
     for i in range(3):
         for j in range(3):
             if i != j:
-                sig = None if matrix_sigma is None else matrix_sigma[i, j] * 1e3
-                rows.append((f"{name} misalignment {_AXES[i]}{_AXES[j]}", _pm(matrix[i, j] * 1e3, sig, ".4f"), "mrad"))
+                rows.append((f"{name} misalignment {_AXES[i]}{_AXES[j]}", matrix[i, j] * 1e3,
+                             _sigma(matrix_sigma, (i, j), 1e3), ".4f", "mrad"))
     return rows
 
 
 def summary_rows(cal: Calibration) -> list[tuple[str, str, str]]:
+    """(parameter, value with 1-sigma or "not estimated", unit and, for a
+    parameter the data did not determine, its assumed value and why)."""
     a, g = cal.accelerometer, cal.gyroscope
     rows = _triad_rows("accel", a.matrix, a.matrix_sigma, a.bias, a.bias_sigma, 1e3 / _G0, "mg", ".4f")
     rows += _triad_rows("gyro", g.matrix, g.matrix_sigma, g.bias, g.bias_sigma, 1 / _D, "deg/s", ".5f")
     if g.g_sensitivity is not None:
-        gs, gss = g.g_sensitivity * _G0 / _D, None if g.g_sensitivity_sigma is None else g.g_sensitivity_sigma * _G0 / _D
+        gs = g.g_sensitivity * _G0 / _D
         for i in range(3):
             for j in range(3):
-                if i == j or gs[i, j] != 0 or (gss is not None and gss[i, j] != 0):
-                    rows.append((f"gyro g-sensitivity {_AXES[i]}{_AXES[j]}", _pm(gs[i, j], None if gss is None else gss[i, j], ".5f"),
-                                 "deg/s/g"))
-    return rows
+                sig = _sigma(g.g_sensitivity_sigma, (i, j), _G0 / _D)
+                if i == j or gs[i, j] != 0 or (sig is not None and sig != 0):
+                    rows.append((f"gyro g-sensitivity {_AXES[i]}{_AXES[j]}", gs[i, j], sig, ".5f", "deg/s/g"))
+    reasons = {n.label: n.reason for n in cal.not_estimated}
+    out = []
+    for name, value, sigma, fmt, unit in rows:
+        if name in reasons:
+            out.append((name, "not estimated", f"(assumed {format(value, fmt)} {unit}: {reasons[name]})"))
+        else:
+            out.append((name, _pm(value, sigma, fmt), unit))
+    return out
 
 
 def format_summary(title: str, cal: Calibration, residuals: Residuals | None = None) -> str:
@@ -51,6 +64,9 @@ def format_summary(title: str, cal: Calibration, residuals: Residuals | None = N
     width = max(len(r[0]) for r in rows)
     lines = [title, f"  {cal.n_static} static positions, {cal.n_dynamic} rate plateaus; "
              f"error correlation time: accel {cal.accelerometer.tau:.3g} s, gyro {cal.gyroscope.tau:.3g} s"]
+    if cal.not_estimated:
+        lines.append(f"  {len(cal.not_estimated)} parameter(s) not estimated: the steps do not determine them; "
+                     "they keep their assumed values")
     lines += [f"  {name:<{width}}  {value:>28} {unit}" for name, value, unit in rows]
     if residuals is not None:
         lines.append(

@@ -65,12 +65,13 @@ def test_ar1_errors_get_wider_sigmas_than_ols_and_they_are_honest():
 
 
 def test_fits_refuse_data_that_cannot_determine_them():
-    f = np.tile([[0, 0, 9.8]], (12, 1)) + np.random.default_rng(2).normal(0, 1e-3, (12, 3)) * 0
-    with pytest.raises(ValueError, match="all three axes"):
+    f = np.tile([[0, 0, 9.8]], (12, 1))
+    with pytest.raises(ValueError, match="determine no accelerometer parameter: gravity is never turned through x"):
         fit_accelerometer(f, f, np.arange(12.0))
     w = np.zeros((12, 3))
-    with pytest.raises(ValueError, match="about all three axes"):
-        fit_gyro_dynamic(w, f, w, np.arange(12.0))
+    dynamic = fit_gyro_dynamic(w, f, w, np.arange(12.0))
+    assert {n.reason for n in dynamic.not_estimated} == {"no rate plateaus about x", "no rate plateaus about y", "no rate plateaus about z"}
+    assert np.isnan(dynamic.matrix_sigma).all() and np.array_equal(dynamic.matrix, np.eye(3))
     with pytest.raises(ValueError, match="NaN"):
         fit_accelerometer(f * np.nan, f, np.arange(12.0))
     steps = [StepMeans("static", np.zeros(3), np.zeros(3), np.zeros(3), np.array([0, 0, 9.8]), float(i)) for i in range(5)]
@@ -177,3 +178,123 @@ def test_compensation_streams_sample_by_sample_as_on_blocks(tmp_path):
     # and it inverts the forward model
     g2, a2 = model.deterministic_outputs(w_block, f_block)
     assert np.allclose(g2, gyro, atol=1e-14) and np.allclose(a2, accel, atol=1e-12)
+
+
+# -- what the steps determine ---------------------------------------------------------------------------------------
+
+NO_Z_PLATEAUS = f"""procedure: no-z-plateaus
+analyses: [calibration]
+steps:
+  - include: {PROCEDURES / "multiposition.yaml"}
+  - position: {{name: "x axis up", attitude: {{up: +x}}}}
+  - sweep:
+      variable: r
+      values: {{from: 20 deg/s, to: 200 deg/s, step: 60 deg/s}}
+      both_signs: true
+      steps:
+        - rate: {{about: +x, rate: $r, record: 10 s, whole_revolutions: true}}
+  - position: {{name: "y axis up", attitude: {{up: +y}}}}
+  - sweep:
+      variable: r
+      values: {{from: 20 deg/s, to: 200 deg/s, step: 60 deg/s}}
+      both_signs: true
+      steps:
+        - rate: {{about: +y, rate: $r, record: 10 s, whole_revolutions: true}}
+"""
+NOT_Z = {"gyro.scale_factor.z", "gyro.misalignment.xz", "gyro.misalignment.yz"}
+
+
+def ar1_noise(rng, t, tau, sigma):
+    corr = np.exp(-np.abs(t[:, None] - t[None, :]) / tau)
+    return np.linalg.cholesky(corr + 1e-12 * np.eye(len(t))) @ rng.standard_normal((len(t), 3)) * sigma
+
+
+def synthetic_unit(rng, references):
+    """Steps with the references of ``references`` and outputs of a known unit: the paper's error sizes,
+    Gauss-Markov equation errors (gyro 0.001 deg/s, 15 s; accel 0.05 mg, 10 s). Returns (steps, truth)."""
+    truth = {"accel_matrix": np.eye(3) + rng.normal(0, 3e-3, (3, 3)), "accel_bias": rng.normal(0, 0.3 * G0, 3),
+             "gyro_matrix": np.eye(3) + rng.normal(0, 8e-3, (3, 3)), "gyro_bias": rng.normal(0, D, 3),
+             "g_sensitivity": np.diag(rng.normal(0, 0.05 * D / G0, 3))}
+    w = np.array([s.omega_ref for s in references])
+    f = np.array([s.force_ref for s in references])
+    t = np.array([s.time for s in references])
+    gyro = w @ truth["gyro_matrix"].T + truth["gyro_bias"] + f @ truth["g_sensitivity"].T + ar1_noise(rng, t, 15.0, 1e-3 * D)
+    accel = f @ truth["accel_matrix"].T + truth["accel_bias"] + ar1_noise(rng, t, 10.0, 5e-5 * G0)
+    return [StepMeans(s.kind, gyro[k], accel[k], s.omega_ref, s.force_ref, s.time, s.label) for k, s in enumerate(references)], truth
+
+
+def planned_references(text, tmp_path):
+    from bench.coverage import plan_steps
+    from bench.station import load_station
+
+    path = tmp_path / "procedure.yaml"
+    path.write_text(text)
+    return plan_steps(compile_plan(load_procedure(path), load_station()))["imu1"]
+
+
+def test_without_z_plateaus_the_z_column_of_the_gyro_k_is_not_estimated_and_the_rest_is_honest(tmp_path):
+    """The issue's case (27 positions, rate plateaus about x and y only) on 150 synthetic units of
+    known truth: gyro z scale factor and misalignments xz, yz are reported as not estimated (assumed
+    value, NaN sigma, the reason), never as a number; every other parameter is within its sigma as
+    often as a Gaussian would be."""
+    references = planned_references(NO_Z_PLATEAUS, tmp_path)
+    rng = np.random.default_rng(40)
+    beyond = []
+    for _ in range(150):
+        steps, truth = synthetic_unit(rng, references)
+        cal = calibrate(steps)
+        g = cal.gyroscope
+        assert {n.name for n in cal.not_estimated} == NOT_Z
+        assert {n.reason for n in cal.not_estimated} == {"no rate plateaus about z"}
+        assert np.isnan(g.matrix_sigma[:, 2]).all() and np.array_equal(g.matrix[:, 2], [0.0, 0.0, 1.0])
+        err, sigma = errors_and_sigmas(cal, truth)
+        known = np.isfinite(sigma)
+        assert known.sum() == 27 - 3
+        beyond.append(np.abs(err[known]) > 2 * sigma[known])
+    assert 0.025 <= np.mean(beyond) <= 0.075, np.mean(beyond)
+
+
+def test_gravity_never_turned_through_z_leaves_the_biases_not_estimated():
+    """Positions whose z axis keeps one elevation: K[:, z] and every bias are tied (a constant specific
+    force along z cannot be told from a bias); nothing of them is published, the rest is estimated."""
+    rng = np.random.default_rng(41)
+    theta = np.radians(np.arange(0, 360, 30))
+    f = 9.8 * np.column_stack([np.cos(theta) * 0.8, np.sin(theta) * 0.8, np.full(len(theta), 0.6)])
+    k = np.eye(3) + rng.normal(0, 3e-3, (3, 3))
+    b = rng.normal(0, 0.3, 3)
+    t = np.arange(len(theta)) * 12.0
+    fit = fit_accelerometer(f, f @ k.T + b + rng.normal(0, 5e-4, f.shape), t)
+    missing = {n.name: n.reason for n in fit.not_estimated}
+    assert set(missing) == {"accel.misalignment.xz", "accel.misalignment.yz", "accel.scale_factor.z",
+                            "accel.bias.x", "accel.bias.y", "accel.bias.z"}
+    assert missing["accel.scale_factor.z"] == "gravity is never turned through z"
+    assert missing["accel.bias.z"] == "cannot be separated from accel z scale factor (gravity is never turned through z)"
+    assert np.isnan(fit.bias_sigma).all() and np.array_equal(fit.bias, np.zeros(3))
+    estimated = np.isfinite(fit.matrix_sigma)
+    assert estimated.sum() == 6 and np.all(np.abs(fit.matrix - k)[estimated] < 4 * fit.matrix_sigma[estimated])
+
+
+def test_independent_parts_are_the_variance_inflation_of_the_design():
+    from analysis.identifiability import independent_parts
+
+    x = np.random.default_rng(42).normal(0, 1, (30, 4)) * [1.0, 100.0, 1e-4, 3.0]
+    assert np.allclose(independent_parts(x) ** -2, np.diag(np.linalg.inv(x.T @ x)), rtol=1e-8)
+
+
+def test_a_long_gap_between_sessions_keeps_the_ar1_sigmas_honest():
+    """A resumed run: two sessions of steps 2 h apart, Gauss-Markov errors (tau 10 s): tau is found
+    (not pinned to the top of its grid) and the sigmas hold as without the gap."""
+    rng = np.random.default_rng(43)
+    n = 40
+    t = np.arange(n) * 12.0
+    t[n // 2:] += 7200.0
+    x = np.column_stack([np.ones(n), np.cos(np.arange(n) * 0.7), np.sin(np.arange(n) * 1.3)])
+    beta = np.array([1.0, 2.0, 3.0])
+    z, taus = [], []
+    for _ in range(150):
+        e = ar1_noise(rng, t, 10.0, 1.0)
+        fit = fit_ar1([x] * 3, [x @ beta + e[:, i] for i in range(3)], t)
+        taus.append(fit.tau)
+        z += [(r.beta - beta) / r.std for r in fit.rows]
+    assert 4.0 < np.median(taus) < 25.0 and max(taus) < 1000.0
+    assert 0.025 <= np.mean(np.abs(np.array(z)) > 2) <= 0.075

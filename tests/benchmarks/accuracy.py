@@ -6,9 +6,12 @@ built-in station, a new noise seed per unit): each unit runs the shipped
 then the run is analysed as `bench analyze` does. Printed per parameter
 group: the RMS error against truth, the mean reported 1-sigma, the fraction
 of parameters off by more than 2 sigma (Gaussian: 4.6 %), and the paper's own
-Table I/II error for the group.
+Table I/II error for the group. Parameters the procedure does not determine
+(reported as not estimated, NaN sigma) are counted, not scored: with
+``--procedure`` a procedure lacking some excitation shows that what it does
+estimate stays honest.
 
-    python tests/benchmarks/accuracy.py [--units 30] [--jobs 2]
+    python tests/benchmarks/accuracy.py [--units 30] [--jobs 2] [--procedure procedures/calibration.yaml]
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ GROUPS = [
 ]
 
 
-def one_unit(seed: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def one_unit(job: tuple[int, str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     from analysis.deterministic import calibrate
     from bench.analyze import run_step_means, run_truth
     from bench.operator import AutoOperator
@@ -49,7 +52,8 @@ def one_unit(seed: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     from bench.runner import run_plan
     from bench.station import load_station
 
-    plan = compile_plan(load_procedure(ROOT / "procedures" / "calibration.yaml"), load_station())
+    seed, procedure = job
+    plan = compile_plan(load_procedure(procedure), load_station())
     with tempfile.TemporaryDirectory() as tmp:
         outcome = run_plan(plan, tmp, AutoOperator(), seed=seed)
         assert outcome.result.status == "complete", outcome.result.reason
@@ -70,23 +74,30 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--units", type=int, default=30)
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--procedure", default=str(ROOT / "procedures" / "calibration.yaml"))
     args = parser.parse_args()
     with ProcessPoolExecutor(args.jobs) as pool:
-        units = list(pool.map(one_unit, range(1000, 1000 + args.units)))
-    print(f"{args.units} simulated units, paper Table I-III truth, procedures/calibration.yaml at default dwell\n")
-    print(f"{'group':<22} {'unit':<8} {'RMS error':>10} {'mean sigma':>11} {'> 2 sigma':>10} {'paper':>8}  target")
+        units = list(pool.map(one_unit, [(seed, args.procedure) for seed in range(1000, 1000 + args.units)]))
+    print(f"{args.units} simulated units, paper Table I-III truth, {args.procedure} at default dwell\n")
+    print(f"{'group':<22} {'unit':<8} {'RMS error':>10} {'mean sigma':>11} {'> 2 sigma':>10} {'paper':>8}  target  not estimated")
     ok = True
     all_exceed = []
     for name, _, _, _, factor, unit, paper in GROUPS:
         err = np.concatenate([u[name][0].ravel() for u in units]) * factor
         sigma = np.concatenate([u[name][1].ravel() for u in units]) * factor
+        estimated = np.isfinite(sigma)
+        missing, err, sigma = int((~estimated).sum()), err[estimated], sigma[estimated]
+        if not len(err):
+            print(f"{name:<22} {unit:<8} {'':>10} {'':>11} {'':>10} {paper:8.4g}  {'':6}  all {missing}")
+            continue
         rms = float(np.sqrt(np.mean(err**2)))
         exceed = float(np.mean(np.abs(err) > 2 * sigma))
         all_exceed.append(np.abs(err) > 2 * sigma)
         target = min(paper, 0.0025) if name == "gyro g-sensitivity" else paper
         met = rms <= target
         ok &= met
-        print(f"{name:<22} {unit:<8} {rms:10.4g} {np.mean(sigma):11.4g} {100 * exceed:9.1f}% {paper:8.4g}  {'met' if met else 'MISSED'}")
+        print(f"{name:<22} {unit:<8} {rms:10.4g} {np.mean(sigma):11.4g} {100 * exceed:9.1f}% {paper:8.4g}  "
+              f"{'met' if met else 'MISSED':6}  {missing or ''}")
     overall = float(np.mean(np.concatenate(all_exceed)))
     print(f"\nall parameters: {100 * overall:.1f} % beyond 2 sigma (Gaussian 4.6 %)")
     honest = 0.02 <= overall <= 0.08
