@@ -1025,16 +1025,11 @@ add(
               TABLE, "Modbus exception 4"),
     bad_table("every request answered with exception 11", lambda tid, unit, pdu: _frame(tid, unit, bytes([pdu[0] | 0x80, 11])),
               TABLE, "Modbus exception 11", "table.modbus.unit"),
-    bad_table("garbage bytes", lambda tid, unit, pdu: bytes(range(7, 67)), TABLE, absent=("did not answer",),
-              xfail="says the table 'did not answer ... within 0.5 s' and asks whether the unit id is right, when it answered "
-                    "with bytes that are no Modbus reply"),
+    bad_table("garbage bytes", lambda tid, unit, pdu: bytes(range(7, 67)), TABLE, absent=("did not answer",)),
     bad_table("a reply shorter than its byte count", lambda tid, unit, pdu: _frame(tid, unit, bytes([pdu[0], 2 * 16, 0, 1])),
-              TABLE, absent=("did not answer",),
-              xfail="says the table 'did not answer ... within 0.5 s' (pymodbus: 'Unable to decode request') and asks whether the "
-                    "unit id is right, when it sent a malformed reply"),
+              TABLE, absent=("did not answer",)),
     bad_table("a reply with fewer registers than asked", lambda tid, unit, pdu: _frame(tid, unit, bytes([pdu[0], 2, 0, 1])),
-              "tcp://127.0.0.1:{port}", xfail="internal error: IndexError: index 1 is out of bounds for axis 0 with size 1 (the "
-              "driver indexes the reply without checking its register count)"),
+              "tcp://127.0.0.1:{port}"),
     bad_table("a reply to another transaction", lambda tid, unit, pdu: _frame((tid + 1) & 0xFFFF, unit, _registers(pdu, lambda a: 1)),
               "tcp://127.0.0.1:{port}"),
     bad_table("a reply from another unit id", lambda tid, unit, pdu: _frame(tid, unit + 1, _registers(pdu, lambda a: 1)),

@@ -4,8 +4,14 @@ handshake errors, lost and silent servers, and the watchdog."""
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import socket
+import struct
+import threading
 import time
+import tty
 from dataclasses import replace
 from pathlib import Path
 
@@ -18,7 +24,7 @@ from bench.station import parse_station
 from bench.yamlfile import load_text
 from drivers.sim.virtual_bench import VirtualBench, VirtualBenchOptions
 from drivers.table import modbus_map as mm
-from drivers.table.modbus import ModbusLink, ModbusTable
+from drivers.table.modbus import ModbusLink, ModbusTable, reply_problem
 from drivers.table.protocol import AxisFlag
 from tests.conftest import with_axes
 
@@ -247,3 +253,130 @@ def test_a_station_port_number_is_not_the_virtual_bench():
     text = SHIPPED.read_text().replace("    port: virtual-bench\n", "    port: 5020\n")
     link = parse_station(load_text(text, "st.yaml"), text, "st.yaml").table.link
     assert (link.port, link.virtual_bench, link.address) == (5020, False, "tcp://127.0.0.1:5020")
+
+
+def test_bench_plan_refuses_a_modbus_port_out_of_range(tmp_path, capsys):
+    """`bench plan --station` loads the station as `bench run` does: port 70000 is refused with its line."""
+    from bench.cli import main
+
+    text = SHIPPED.read_text().replace("    port: virtual-bench\n", "    port: 70000\n")
+    (tmp_path / "st.yaml").write_text(text)
+    (tmp_path / "p.yaml").write_text("procedure: p\nsteps:\n  - wait: 1 s\n")
+    assert main(["plan", str(tmp_path / "p.yaml"), "--station", str(tmp_path / "st.yaml")]) == 2
+    line = text.splitlines().index("    port: 70000") + 1
+    assert f"st.yaml:{line}: table.modbus.port: expected a value of at most 65535, got 70000" in capsys.readouterr().err
+
+
+# -- replies that are no valid reply to the request: named as such, never as silence -----------------------------
+
+def _crc(frame: bytes) -> bytes:
+    from pymodbus.framer import FramerRTU
+
+    return frame + FramerRTU.compute_CRC(frame).to_bytes(2, "big")
+
+
+def _mbap(tid: int, unit: int, pdu: bytes) -> bytes:
+    return struct.pack(">HHHB", tid, 0, len(pdu) + 1, unit) + pdu
+
+
+READ_16 = bytes.fromhex("04 0000 0010")  # read input registers 0-15
+REGISTERS_16 = bytes([4, 32]) + bytes(32)  # its correct reply PDU
+
+
+@pytest.mark.parametrize("rtu, heard, problem", [
+    (False, bytes(range(7, 67)), "bytes that are no Modbus TCP frame: does another protocol"),
+    (False, b"HTTP/1.1 400 Bad Request\r\n\r\n", "bytes that are no Modbus TCP frame"),
+    (False, _mbap(1, 1, REGISTERS_16)[:-3], "an incomplete Modbus TCP frame: its header announces 41 bytes, 38 came"),
+    (False, _mbap(2, 1, REGISTERS_16), "a reply to another request (transaction 2, this request's 1)"),
+    (False, _mbap(1, 2, REGISTERS_16), "a reply from unit 2: is 1, the station's table.modbus.unit, its id?"),
+    (False, _mbap(1, 1, bytes([4, 32, 0, 1])), "a reply of the wrong length: its byte count announces 32 bytes of registers, 2 came"),
+    (False, _mbap(1, 1, bytes([0x84])), "a reply of the wrong length: 1 byte of PDU where 2 were due"),
+    (False, _mbap(1, 1, bytes([0x55, 0])), "function code 85 where 4 (or its exception 132) was due"),
+    (False, _mbap(1, 1, REGISTERS_16), "a reply the Modbus library could not decode"),
+    (True, bytes(range(7, 67)), "bytes that are no Modbus RTU reply to function 4: check the wiring, the baud rate and the parity"),
+    (True, bytes([1]) + REGISTERS_16 + b"\0\0", "a Modbus RTU frame with a bad CRC: check the wiring, the baud rate and the parity"),
+    (True, _crc(bytes([1]) + REGISTERS_16)[:-4], "an incomplete Modbus RTU frame"),
+    (True, _crc(bytes([2]) + REGISTERS_16), "a reply from unit 2: is 1, the station's table.modbus.unit"),
+], ids=["tcp garbage", "tcp http", "tcp incomplete", "tcp transaction", "tcp unit", "tcp byte count", "tcp short exception",
+        "tcp function", "tcp undecodable", "rtu garbage", "rtu crc", "rtu incomplete", "rtu unit"])
+def test_what_is_wrong_with_a_reply_is_named(rtu, heard, problem):
+    sent = _crc(bytes([1]) + READ_16) if rtu else _mbap(1, 1, READ_16)
+    text = reply_problem(sent, heard, rtu)
+    assert text.startswith(problem), text
+    assert text.endswith(f"(received {len(heard)} bytes: {heard[:16].hex(' ')}{' ...' if len(heard) > 16 else ''})"), text
+
+
+class _ScriptedTcp:
+    """A Modbus TCP server on 127.0.0.1 whose reply to each request (tid, unit, pdu) is ``answer``'s bytes."""
+
+    def __init__(self, answer):
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = self.server.getsockname()[1]
+        threading.Thread(target=self._serve, args=(answer,), daemon=True).start()
+
+    def _serve(self, answer) -> None:
+        with self.server, contextlib.suppress(OSError):
+            conn, _ = self.server.accept()
+            with conn:
+                while len(head := conn.recv(7)) == 7:
+                    tid, _, length, unit = struct.unpack(">HHHB", head)
+                    conn.sendall(answer(tid, unit, conn.recv(length - 1)))
+
+    def close(self) -> None:
+        self.server.close()
+
+
+_STARTED = time.monotonic()
+
+
+def _controller(pdu: bytes) -> bytes:
+    """A correct reply PDU of a 3-axis map-version-1 controller whose uptime advances."""
+    function, address, count = pdu[0], *struct.unpack(">HH", pdu[1:5])
+    if function != 4:
+        return pdu[:5]
+    uptime = int((time.monotonic() - _STARTED) * 1000)
+    value = {mm.Input.MAP_VERSION: mm.MAP_VERSION, mm.Input.AXIS_COUNT: 3,
+             mm.Input.UPTIME_MS: uptime >> 16, mm.Input.UPTIME_MS + 1: uptime & 0xFFFF}
+    return bytes([4, 2 * count]) + b"".join(struct.pack(">H", value.get(address + i, 0)) for i in range(count))
+
+
+@pytest.mark.parametrize("answer, message", [
+    (lambda pdu: bytes([4, 2, 0, 1]) if pdu[0] == 4 else pdu[:5],
+     r"answered reading input registers 0-15 with 1 register where 16 were asked for"),
+    (lambda pdu: bytes([3]) + _controller(pdu)[1:] if pdu[0] == 4 else pdu[:5],
+     r"answered reading input registers 0-15 with function code 3 where 4 \(or its exception 132\) was due"),
+    (lambda pdu: _controller(pdu) if pdu[0] == 4 else pdu[:3] + b"\0\0",
+     r"answered setting the watchdog \(writing holding registers 1-1\) by confirming 0 registers at 1"),
+], ids=["too few registers", "another function's reply", "a write confirming other registers"])
+def test_a_well_framed_wrong_reply_is_a_driver_error(station, answer, message):
+    server = _ScriptedTcp(lambda tid, unit, pdu: _mbap(tid, unit, answer(pdu)))
+    try:
+        with pytest.raises(DeviceError, match=message):
+            ModbusTable(ModbusLink(port=server.port), station.table.axes, 100.0, RealClock())
+    finally:
+        server.close()
+
+
+def test_garbage_over_rtu_is_named_as_such_not_as_silence(station):
+    """Over RTU a reply with a bad CRC (what a line at another baud rate gives) is named with the settings to check."""
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    device = os.ttyname(slave)
+
+    def controller():
+        with contextlib.suppress(OSError):
+            while os.read(master, 256):
+                os.write(master, bytes([1]) + REGISTERS_16 + b"\0\0")
+
+    threading.Thread(target=controller, daemon=True).start()
+    try:
+        with pytest.raises(DeviceError) as info:
+            ModbusTable(ModbusLink(transport="rtu", device=device), station.table.axes, 100.0, RealClock())
+    finally:
+        os.close(slave)
+        os.close(master)
+    assert str(info.value).startswith(
+        f"the table at rtu:{device}@115200 answered reading input registers 0-15 with a Modbus RTU frame with a bad "
+        "CRC: check the wiring, the baud rate and the parity (table.modbus.baudrate, table.modbus.parity) (received 37 bytes"), \
+        str(info.value)

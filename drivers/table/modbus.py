@@ -6,8 +6,11 @@ state rate and stamps each state with the bench clock at the middle of its
 request, and writes the host heartbeat the controller's watchdog expects.
 Commands are written as one block per axis, sequence number last, and
 confirmed by the controller's acknowledged sequence and result. Connection
-loss, timeouts and exception responses become :class:`DeviceError` naming
-the server and the request. On connecting, the driver checks the map
+loss, timeouts, exception responses and replies that are no valid reply to
+the request (garbage, a wrong length, a bad CRC, another function code or
+unit, too few registers) become :class:`DeviceError` naming the server, the
+request and what came back: a controller that answered wrongly is never
+reported as one that did not answer. On connecting, the driver checks the map
 version, the axis count and the word order (the controller's uptime must
 advance by the time that passes), so a mismatched station fails at once
 with the setting to change, not later as a table that never settles.
@@ -110,10 +113,12 @@ class ModbusTable:
         self.axis_names = tuple(a.name for a in self.axes)
         self.clock = clock
         self._period = 1.0 / state_rate_hz
+        self._sent = self._heard = b""  # the last request's frame and the bytes that came back for it
         if link.transport == "tcp":
-            self.client = ModbusTcpClient(link.host, port=link.port, timeout=link.timeout, retries=0)
+            self.client = ModbusTcpClient(link.host, port=link.port, timeout=link.timeout, retries=0, trace_packet=self._trace)
         else:
-            self.client = ModbusSerialClient(link.device, baudrate=link.baudrate, parity=link.parity, timeout=link.timeout, retries=0)
+            self.client = ModbusSerialClient(link.device, baudrate=link.baudrate, parity=link.parity, timeout=link.timeout,
+                                             retries=0, trace_packet=self._trace)
         self._io = threading.Lock()  # one request at a time on the link
         self._buffer: list[tuple[float, np.ndarray]] = []
         self._buffer_lock = threading.Lock()
@@ -136,6 +141,15 @@ class ModbusTable:
         self._poller.start()
 
     # -- requests ---------------------------------------------------------------------------------
+    def _trace(self, sending: bool, data: bytes) -> bytes:
+        """pymodbus's hook on the wire, kept for the error of a failed request:
+        pymodbus drops bytes it cannot frame and reports only a timeout."""
+        if sending:
+            self._sent, self._heard = data, b""
+        else:  # pymodbus passes its unconsumed buffer: new bytes extend it, or follow a frame it consumed
+            self._heard = data if data.startswith(self._heard) else self._heard + data
+        return data
+
     def _request(self, what: str, call, *args, **kwargs):
         from pymodbus.exceptions import ConnectionException, ModbusException
 
@@ -146,9 +160,16 @@ class ModbusTable:
             except ConnectionException as exc:
                 raise DeviceError(f"lost the Modbus connection to the table at {self.link.address} ({what}): {exc}") from exc
             except ModbusException as exc:
+                if self._heard:
+                    problem = reply_problem(self._sent, self._heard, self.link.transport == "rtu")
+                    raise DeviceError(f"the table at {self.link.address} answered {what} with {problem}") from exc
                 raise _NoAnswer(f"the table at {self.link.address} did not answer {what} within {self.link.timeout:g} s: {exc}") from exc
             except OSError as exc:
                 raise DeviceError(f"lost the Modbus link to the table at {self.link.address} ({what}): {exc}") from exc
+            function = self._sent[1 if self.link.transport == "rtu" else 7]
+        if response.function_code & 0x7F != function:  # pymodbus decodes any known function's reply
+            raise DeviceError(f"the table at {self.link.address} answered {what} with "
+                              f"{_function_problem(response.function_code, function)}")
         if response.isError():
             code = getattr(response, "exception_code", None)
             hint = (f": no device answers there as unit {self.link.unit}; check the station's table.modbus.unit"
@@ -158,11 +179,19 @@ class ModbusTable:
         return response
 
     def _read_inputs(self, start: int, count: int) -> np.ndarray:
-        r = self._request(f"reading input registers {start}-{start + count - 1}", self.client.read_input_registers, start, count=count)
+        what = f"reading input registers {start}-{start + count - 1}"
+        r = self._request(what, self.client.read_input_registers, start, count=count)
+        if len(r.registers) != count:
+            raise DeviceError(f"the table at {self.link.address} answered {what} with "
+                              f"{_count(len(r.registers), 'register')} where {count} were asked for")
         return np.asarray(r.registers, dtype=np.uint16)
 
     def _write(self, address: int, values: list[int], what: str) -> None:
-        self._request(f"{what} (writing holding registers {address}-{address + len(values) - 1})", self.client.write_registers, address, values)
+        what = f"{what} (writing holding registers {address}-{address + len(values) - 1})"
+        r = self._request(what, self.client.write_registers, address, values)
+        if (r.address, r.count) != (address, len(values)):  # the reply echoes what was written
+            raise DeviceError(f"the table at {self.link.address} answered {what} by confirming "
+                              f"{_count(r.count, 'register')} at {r.address}")
 
     def _handshake(self) -> None:
         try:
@@ -359,6 +388,84 @@ class ModbusTable:
 def _fault(code: int) -> str:
     name = mm.FaultCode(code).name if code in mm.FaultCode._value2member_map_ else "unknown"
     return f"fault code {code}, {name}"
+
+
+def reply_problem(sent: bytes, heard: bytes, rtu: bool) -> str:
+    """What makes ``heard``, the bytes that came back for the request frame
+    ``sent`` (Modbus TCP, or RTU when ``rtu``), no valid reply to it, with the
+    likely cause; the bytes themselves are quoted at the end."""
+    problem = _rtu_problem(sent, heard) if rtu else _tcp_problem(sent, heard)
+    if problem is None:  # well formed as far as the map goes; pymodbus still refused it
+        problem = "a reply the Modbus library could not decode"
+    return f"{problem} (received {_count(len(heard), 'byte')}: {_hex(heard)})"
+
+
+def _tcp_problem(sent: bytes, heard: bytes) -> str | None:
+    if len(heard) < 8 or heard[2:4] != b"\0\0":  # an MBAP header has protocol id 0
+        return ("bytes that are no Modbus TCP frame: does another protocol (or a Modbus RTU device behind a "
+                "serial-to-Ethernet converter) answer on that port?")
+    size = 6 + int.from_bytes(heard[4:6], "big")
+    if len(heard) < size:
+        return (f"an incomplete Modbus TCP frame: its header announces {size} bytes, {len(heard)} came "
+                "before the timeout")
+    if heard[:2] != sent[:2]:
+        return (f"a reply to another request (transaction {int.from_bytes(heard[:2], 'big')}, this request's "
+                f"{int.from_bytes(sent[:2], 'big')}): a late reply to an earlier request, or another client's")
+    if heard[6] != sent[6]:
+        return f"a reply from unit {heard[6]}: is {sent[6]}, the station's table.modbus.unit, its id?"
+    return _pdu_problem(heard[7:size], sent[7])
+
+
+def _rtu_problem(sent: bytes, heard: bytes) -> str | None:
+    line = "check the wiring, the baud rate and the parity (table.modbus.baudrate, table.modbus.parity)"
+    function = sent[1]
+    if len(heard) < 2 or heard[1] not in (function, function | 0x80):
+        return f"bytes that are no Modbus RTU reply to function {function}: {line}"
+    if heard[1] & 0x80:
+        size = 5  # unit, function, exception code, CRC
+    elif function in (3, 4):
+        size = 5 + heard[2] if len(heard) > 2 else len(heard) + 1  # unit, function, byte count, registers, CRC
+    else:
+        size = 8  # unit, function, address, count, CRC
+    if len(heard) < size:
+        return f"an incomplete Modbus RTU frame (it stopped before its end): {line}"
+    from pymodbus.framer import FramerRTU
+
+    if FramerRTU.compute_CRC(heard[:size - 2]) != int.from_bytes(heard[size - 2:size], "big"):
+        return f"a Modbus RTU frame with a bad CRC: {line}"
+    if heard[0] != sent[0]:
+        return f"a reply from unit {heard[0]}: is {sent[0]}, the station's table.modbus.unit, its id?"
+    return _pdu_problem(heard[1:size - 2], function)
+
+
+def _pdu_problem(pdu: bytes, function: int) -> str | None:
+    """What is wrong with the reply PDU to a request of function code
+    ``function`` (3 or 4 read, 6 or 16 write), or None."""
+    if not pdu or pdu[0] & 0x7F != function:
+        return _function_problem(pdu[0] if pdu else None, function)
+    if function in (3, 4) and not pdu[0] & 0x80:
+        if len(pdu) < 2:
+            return "a reply of the wrong length: no byte count"
+        if len(pdu) - 2 != pdu[1]:
+            return (f"a reply of the wrong length: its byte count announces {pdu[1]} bytes of registers, "
+                    f"{len(pdu) - 2} came")
+        return None
+    due = 2 if pdu[0] & 0x80 else 5
+    return None if len(pdu) == due else f"a reply of the wrong length: {_count(len(pdu), 'byte')} of PDU where {due} were due"
+
+
+def _function_problem(got: int | None, function: int) -> str:
+    return (f"function code {'none' if got is None else got} where {function} (or its exception "
+            f"{function | 0x80}) was due: does a controller of the bench's register map answer there?")
+
+
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
+def _hex(data: bytes, most: int = 16) -> str:
+    text = data[:most].hex(" ")
+    return text + " ..." if len(data) > most else text
 
 
 _EXCEPTIONS = {1: "illegal function", 2: "illegal data address", 3: "illegal data value", 4: "server device failure",
