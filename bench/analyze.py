@@ -23,7 +23,7 @@ from analysis.kinematics import AxisChain
 from analysis.reference import body_inputs, step_reference
 from bench import __version__
 from bench.errors import RunFileError
-from bench.runstore import RunReader, dut_serials, is_being_written, read_run_info, write_analysis
+from bench.runstore import RunReader, dut_serials, is_being_written, read_run_info, require_intact, run_folder, write_analysis
 from reports.calibration_file import calibration_document, write_calibration
 
 STATIC_RATE = math.radians(1e-3)  # rad/s: a step whose table turns slower than this is static
@@ -102,6 +102,7 @@ def check_complete(path) -> None:
     if info.status != "complete":
         raise RunFileError(f"{path}: the run is {info.shown_status}, not complete: it cannot be analysed "
                            f"(resume it with bench run --resume {path})")
+    require_intact(path, "analysed")
 
 
 def analyze_run(path, out_dir=None, full_g: bool = False) -> list[DutCalibration]:
@@ -113,15 +114,16 @@ def analyze_run(path, out_dir=None, full_g: bool = False) -> list[DutCalibration
     path = Path(path)
     check_complete(path)
     run_id, serials = run_identity(path)
-    out_dir = Path(out_dir) if out_dir is not None else path.with_suffix("")
+    out_dir = Path(out_dir) if out_dir is not None else run_folder(path)
     done = []
     for imu, steps in run_step_means(path).items():
         cal = calibrate(steps, full_g=full_g)
         done.append((imu, steps, cal, residuals(cal, steps), calibration_document(cal, serials[imu], run_id, __version__)))
     results = []
     for imu, steps, cal, res, doc in done:
-        write_analysis(path, "calibration", imu, _analysis_attrs(cal, res, doc), _step_table(steps))
+        # the user's files first: an --out that cannot be written stores nothing in the run's analyses
         json_path, header = write_calibration(out_dir, doc)
+        write_analysis(path, "calibration", imu, _analysis_attrs(cal, res, doc), _step_table(steps))
         results.append(DutCalibration(imu, serials[imu], cal, res, json_path, header))
     return results
 

@@ -11,7 +11,7 @@ import traceback
 from pathlib import Path
 
 from bench import __version__
-from bench.errors import BenchError, PlanRefused, RunFileError
+from bench.errors import BenchError, PlanRefused
 from bench.names import check_label, check_serial
 from bench.plan import Plan, compile_plan
 from bench.procedure import load_procedure
@@ -61,9 +61,8 @@ def cmd_plan(args) -> int:
               f"{s.name[:28]:<28}  {_describe_step(s, names)}")
     print(f"{len(plan.steps)} steps, estimated duration {_duration(plan.estimated_duration)} "
           f"({plan.estimated_duration:.0f} s)")
-    for w in plan.warnings:
+    for w in _plan_warnings(plan):
         print(f"warning: {w}")
-    # (calibration-coverage warnings of the procedure's analyses go here)
     if plan.violations:
         print(f"\n{len(plan.violations)} limit violation(s); this procedure will not run on this station:")
         for v in plan.violations:
@@ -71,6 +70,17 @@ def cmd_plan(args) -> int:
         return EXIT_USAGE
     print("no limit violations")
     return EXIT_OK
+
+
+def _plan_warnings(plan: Plan) -> list[str]:
+    """What the plan's own checks warn of, and what its analyses will not be
+    able to determine from these steps (said before anything moves)."""
+    from bench.coverage import calibration_coverage
+
+    found = list(plan.warnings)
+    if "calibration" in plan.procedure.analyses:
+        found += [f"calibration: {w}" for w in calibration_coverage(plan)]
+    return found
 
 
 def resolve_serials(config, duts: list[str] | None, ask=None) -> list[str]:
@@ -119,6 +129,8 @@ def cmd_run(args) -> int:
     if not plan.ok:
         raise PlanRefused(list(plan.violations))
     limits = _load_limits(args.limits)
+    for w in _plan_warnings(plan):
+        print(f"warning: {w}", file=sys.stderr)
     config = plan.station
     interactive = not config.simulated and sys.stdin.isatty()
     try:
@@ -243,7 +255,8 @@ def _report(path, limits, operator) -> int:
     from reports.acceptance import EXIT_ZERO, evaluate
     from reports.html_report import write_report
     from reports.limits import NO_LIMITS
-    from reports.records import latest_record_id, new_record_id, run_folder, store_record
+    from bench.runstore import run_folder
+    from reports.records import latest_record_id, new_record_id, store_record
 
     path = Path(path)
     limits = limits or NO_LIMITS
@@ -279,6 +292,7 @@ def _report(path, limits, operator) -> int:
     try:
         html = write_report(path, record, run_folder(path), stored.with_suffix(".html"))
     except BenchError as exc:
+        (run_folder(path) / "report.html").unlink(missing_ok=True)  # an older certificate must not pass for this record's
         print(f"bench: the record is stored, but the HTML report could not be written: {exc}", file=sys.stderr)
         return EXIT_ABORTED
     print(f"report {html}")
@@ -354,14 +368,12 @@ def cmd_export(args) -> int:
     from bench.recording import write_recording
 
     from bench.files import open_atomic
-    from bench.runstore import check_run
+    from bench.runstore import require_intact
 
     target = Path(args.csv)
     if target.exists() and (target.resolve() == Path(args.run).resolve() or _is_hdf5(target)):
         raise BenchError(f"{target}: is an HDF5 file (a run?); bench export never writes over one")
-    damaged = [(c.key, p) for c in check_run(args.run) if c.status == "complete" for p in c.problems]
-    if damaged:
-        raise RunFileError(f"{args.run}: step {damaged[0][0]}: {damaged[0][1]}; the run file is damaged, nothing was exported")
+    require_intact(args.run, "exported")
     imu, columns = run_recording(args.run, args.imu)
     with open_atomic(args.csv) as f:
         write_recording(f, *columns)
@@ -404,13 +416,11 @@ def cmd_runs(args) -> int:
 
 
 def _current_outcome(run_path: Path) -> str:
-    """The outcome of the run's current acceptance record, '-' if it has none."""
-    from reports.records import CURRENT, run_folder
+    """The outcome of the run's current (newest) acceptance record, '-' if it has none."""
+    from reports.records import list_records
 
-    try:
-        return str(json.loads((run_folder(run_path) / CURRENT).read_text(encoding="utf-8"))["outcome"]).upper()
-    except (OSError, ValueError, KeyError, TypeError):
-        return "-"
+    valid = [r for r in list_records(run_path) if not r.problem]
+    return valid[-1].outcome.upper() if valid else "-"
 
 
 def cmd_show(args) -> int:

@@ -20,6 +20,8 @@ import re
 from bench.errors import BenchError
 
 SERIAL_MAX, LABEL_MAX = 64, 80
+# what a run's folder holds besides its DUTs' folders (docs/run-format.md): no serial may take these names
+RESERVED = frozenset({"analysis.h5", "records", "report.json", "report.html"})
 _SERIAL = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 _LABEL_CHARS = re.compile(r"[\w .,'+()/:@#-]*")
 SERIAL_RULE = f"1 to {SERIAL_MAX} characters: letters, digits, '.', '_' and '-', starting with a letter or digit"
@@ -36,6 +38,8 @@ def serial_problem(value: str) -> str | None:
         return f"is empty; a serial is {SERIAL_RULE}"
     if len(value) > SERIAL_MAX:
         return f"is {len(value)} characters long; a serial is {SERIAL_RULE}"
+    if value.lower() in RESERVED:
+        return f"is reserved: a run's folder holds its {value} (reserved: {', '.join(sorted(RESERVED))})"
     if not _SERIAL.fullmatch(value):
         bad = sorted({c for c in value if not (c.isascii() and (c.isalnum() or c in "._-"))})
         what = f"holds {', '.join(repr(c) for c in bad)}" if bad else "starts with a character other than a letter or digit"

@@ -30,9 +30,9 @@ from analysis.gauss_markov import TrackResult, track
 from analysis.noise_terms import NoiseTerms, correlation_time_acf, fit_noise_terms
 from analysis.reference import step_reference
 from bench import __version__
-from bench.analyze import chain_and_site, run_identity
+from bench.analyze import chain_and_site, check_complete, run_identity
 from bench.errors import RunFileError
-from bench.runstore import RunReader, read_run_info, write_analysis
+from bench.runstore import RunReader, run_folder, write_analysis
 from bench.files import write_json_atomic
 from bench.names import safe_filename
 from reports.calibration_file import read_calibration
@@ -155,11 +155,9 @@ def analyze_noise(path, out_dir=None, calibrations: dict[str, str] | None = None
     """Noise analysis of every IMU of a static run; writes ``OUT/SERIAL/noise.json``
     and the analysis ``noise/IMU``."""
     path = Path(path)
-    out_dir = Path(out_dir) if out_dir is not None else path.with_suffix("")
+    out_dir = Path(out_dir) if out_dir is not None else run_folder(path)
     run_id, serials = run_identity(path)
-    status = read_run_info(path).status
-    if status != "complete":
-        raise RunFileError(f"{path}: the run is {status}, not complete; its noise cannot be analysed (nothing was written)")
+    check_complete(path)
     results = []
     for imu, serial in serials.items():
         r = noise_of_imu(path, imu, (calibrations or {}).get(imu))

@@ -27,7 +27,7 @@ from bench.clock import VirtualClock
 from bench.errors import BenchError, DeviceError
 from bench.plan import Plan, PlanStep, compile_plan
 from bench.procedure import Procedure, load_procedure
-from bench.runstore import RunReader, file_sha256, read_run_info, read_sources
+from bench.runstore import RunReader, file_sha256, read_run_info, read_sources, require_intact
 from bench.station import parse_station
 from bench.yamlfile import load_text
 from drivers.imu.protocol import ImuSamples
@@ -132,6 +132,7 @@ def prepare_replay(path: str | Path, procedure: str | Path | None = None) -> tup
     a = info.attrs
     if not any(s.status == "complete" for s in info.steps):
         raise BenchError(f"{path}: the run has no complete step to replay")
+    require_intact(path, "replayed")
     sources = read_sources(path)
     station_text, files = sources.station_text, list(sources.procedure_files)
     serials = json.loads(a["dut_serials"])

@@ -8,12 +8,14 @@ goes; the layout is documented in ``docs/run-format.md`` and is a contract.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import io
 import json
 import logging
 import math
 import os
+import time
 import uuid
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
@@ -32,6 +34,7 @@ from drivers.table.protocol import TableStates
 FORMAT = "bench-run"
 FORMAT_VERSION = 1
 STATUSES = ("running", "complete", "aborted", "failed")
+LIVE_RETRY_S = 3.0  # how long a reader retries a live run file caught mid-write
 FLUSH_SECONDS = 5.0  # buffered data older than this is written and flushed
 log = logging.getLogger("bench")
 _STR = h5py.string_dtype()
@@ -560,11 +563,19 @@ def open_run(path: str | Path) -> h5py.File:
         raise RunFileError(f"{path}: no such file")
     if path.is_dir():
         raise RunFileError(f"{path}: is a folder, not a run file")
-    try:
-        # no lock: a run in progress holds the file's write lock, and must stay listable
-        f = h5py.File(path, "r", locking=False)
-    except OSError as exc:
-        raise RunFileError(f"{path}: not a readable HDF5 file ({exc})") from None
+    deadline = time.monotonic() + LIVE_RETRY_S
+    while True:
+        try:
+            # no lock: a run in progress holds the file's write lock, and must stay listable
+            f = h5py.File(path, "r", locking=False)
+            break
+        except OSError as exc:
+            if not is_being_written(path):
+                raise RunFileError(f"{path}: not a readable HDF5 file ({exc})") from None
+            if time.monotonic() > deadline:  # caught, again and again, between the writer growing the file and its flush
+                raise RunFileError(f"{path}: the run is being written right now and its file was caught mid-write; "
+                                   "try again in a moment") from None
+            time.sleep(0.1)
     try:
         fmt = _plain(f.attrs.get("format"))
         if fmt != FORMAT:
@@ -578,16 +589,22 @@ def open_run(path: str | Path) -> h5py.File:
 
 def is_being_written(path: str | Path) -> bool:
     """True while another process holds the run file open for writing (a live
-    run); False for a file nobody writes, even if it says ``running``."""
+    run: HDF5's writer holds an exclusive flock on it); False for a file
+    nobody writes, even if it says ``running``, and for a file that is not there."""
     try:
-        h5py.File(path, "r", locking=False).close()
+        fd = os.open(path, os.O_RDONLY)
     except OSError:
-        return False  # not a readable file at all: broken, not busy
+        return False
     try:
-        h5py.File(path, "r", locking=True).close()
-    except OSError as exc:
-        return "lock" in str(exc).lower()
-    return False
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
+    except BlockingIOError:
+        return True
+    except OSError:  # a file system without locks: nothing to tell
+        return False
+    finally:
+        os.close(fd)
 
 
 def read_run_info(path: str | Path) -> RunInfo:
@@ -661,14 +678,18 @@ def _plain(value):
 ANALYSIS_FORMAT, ANALYSIS_VERSION = "bench-analysis", 1
 
 
+def run_folder(path: str | Path) -> Path:
+    """``RUN/`` beside ``RUN.h5``: the run's analyses, records and per-DUT results."""
+    return Path(path).with_suffix("")
+
+
 def analysis_path(path: str | Path) -> Path:
     """Where a run's analyses are stored: ``RUN/analysis.h5`` beside ``RUN.h5``.
 
     A finished run file is never written again (its SHA-256 in a record must
     stay true, and a failed write must not harm the raw data): analyses go
     to this separate file, which is replaced whole and atomically."""
-    path = Path(path)
-    return path.with_suffix("") / "analysis.h5"
+    return run_folder(path) / "analysis.h5"
 
 
 def _analysis_image(path: Path, run_id: str, update) -> bytes:
@@ -744,11 +765,14 @@ def read_analysis_tables(path: str | Path, name: str, imu: str) -> dict[str, np.
         return {k: ds[()] for k, ds in group[imu].items()} if imu in group else {}
 
 
-def analysis_digest(path: str | Path) -> str:
-    """SHA-256 over every stored analysis result document (name, IMU, JSON
-    text, sorted): what an acceptance record relies on besides the run file."""
+def analysis_digest(path: str | Path, names) -> str:
+    """SHA-256 over the stored result documents of the analyses ``names``
+    (name, IMU, JSON text, sorted): what an acceptance record relies on
+    besides the run file. A later analysis of another name does not change it."""
     h = hashlib.sha256()
     for name, key in (("calibration", "calibration_json"), ("noise", "noise_json")):
+        if name not in names:
+            continue
         for imu, attrs in sorted(read_analysis(path, name).items()):
             h.update(f"{name}/{imu}\n".encode())
             h.update(str(attrs.get(key, "")).encode())
@@ -802,6 +826,13 @@ def check_run(path: str | Path) -> list[StepCheck]:
                 status = str(_plain(f["steps"][key].attrs.get("status", "?")))
                 checks.append(StepCheck(key, status, {}, {}, (f"malformed ({type(exc).__name__}: {exc})",)))
     return checks
+
+
+def require_intact(path: str | Path, doing: str) -> None:
+    """Refuse (RunFileError) a run any of whose complete steps fails :func:`check_run`."""
+    for c in check_run(path):
+        if c.status == "complete" and c.problems:
+            raise RunFileError(f"{path}: step {c.key}: {c.problems[0]}; the run file is damaged, nothing was {doing}")
 
 
 def _check_step(f: h5py.File, key: str) -> StepCheck:

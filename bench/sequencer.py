@@ -155,7 +155,7 @@ class Sequencer:
         except BenchError as exc:
             reason = f"{type(exc).__name__}: {exc}"
         except Exception as exc:  # a bug must still leave the table stopped and the data stored
-            log.exception("unexpected error during the run")
+            log.debug("unexpected error during the run", exc_info=True)  # the traceback only with --verbose
             reason = f"unexpected {type(exc).__name__}: {exc}"
         finally:
             self.stop.tearing_down = True

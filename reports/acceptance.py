@@ -30,6 +30,7 @@ import numpy as np
 import yaml
 
 from bench import __version__
+from bench.errors import RunFileError
 from bench.runstore import analysis_digest, file_sha256, read_analysis, read_run_info, read_sources, utc_now
 from reports.limits import CALIBRATION, NOISE, TUR_WARNING, Limit, Limits
 
@@ -192,8 +193,9 @@ def _noise_values(doc: dict) -> dict[str, tuple[float | None, float | None, str]
         for name, (field, sigma_field, factor) in _CHANNEL_TERMS.items():
             value = c[field] if field in c else terms.get(field)
             sigma = terms.get(sigma_field)
-            if value is None or not math.isfinite(float(value)):
-                out[f"{triad}.{name}.{ax}"] = (None, None, "not estimated by the noise analysis")
+            if value is None or not math.isfinite(float(value)) or (float(value) <= 0 and not sigma):
+                # a term the fit left at zero (or a tau of no Gauss-Markov term) was not found in the data: no number
+                out[f"{triad}.{name}.{ax}"] = (None, None, "not estimated: the noise analysis found no such term in the data")
             else:
                 out[f"{triad}.{name}.{ax}"] = (float(value), float(sigma) * factor if sigma else None, "")
     return out
@@ -210,13 +212,18 @@ def measurements_of_run(path) -> dict[str, dict[str, tuple[float | None, float |
 
 
 def declared_analyses(path) -> tuple[str, ...]:
-    """The analyses the run's procedure declares (its ``analyses:`` list)."""
+    """The analyses the run's procedure declares (its ``analyses:`` list). A
+    stored procedure that cannot be read is refused: guessing "none" could
+    turn a missing analysis into a pass."""
+    text = read_sources(path).procedure_files[0][1]
     try:
-        doc = yaml.safe_load(read_sources(path).procedure_files[0][1])
-        names = doc.get("analyses") or () if isinstance(doc, dict) else ()
-        return tuple(n for n in names if n in ANALYSES)
-    except (yaml.YAMLError, IndexError, TypeError, AttributeError):
-        return ()
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError:
+        doc = None
+    names = doc.get("analyses", ()) if isinstance(doc, dict) else None
+    if not isinstance(names, (list, tuple)) or not all(isinstance(n, str) for n in names):
+        raise RunFileError(f"{path}: the stored procedure's analyses cannot be read; the run cannot be evaluated")
+    return tuple(n for n in names if n in ANALYSES)
 
 
 def stop_outcome(status: str, reason: str) -> str | None:
@@ -250,6 +257,11 @@ def _row(limit: Limit, measured: tuple, limits: Limits, stopped, expected, prese
         counts = limit.required or (limit.analysis in expected and not stopped)
         return Measurement(limit.name, None, None, limit.unit, limit.compare, *shown, "not measured", None, None, False, None,
                            False, counts, note or _missing_note(limit, stopped, expected, present), limit.analysis, limit.where)
+    if sigma is None and limit.uncertain and limits.rule.rule == "guarded":
+        # an estimate whose uncertainty is unknown cannot be judged with a guard band; w = 0 would pretend it is exact
+        return Measurement(limit.name, value / f, None, limit.unit, limit.compare, *shown, "not measured", None, None, False,
+                           None, False, True, "not measured: no uncertainty was estimated for it, so the guarded rule "
+                           "cannot decide it", limit.analysis, limit.where)
     verdict = limit.evaluate(value, sigma, limits.rule)
     tur = limit.tur(sigma, limits.rule.k)
     return Measurement(limit.name, value / f, None if sigma is None else sigma / f, limit.unit, limit.compare, *shown,
@@ -312,7 +324,7 @@ def evaluate(path, limits: Limits, operator: str | None = None, record_id: str =
     batch = worst(d.outcome for d in duts)
     return AcceptanceRecord(
         FORMAT, VERSION, record_id, previous_record_id, batch, limits.rule.to_json(), a["run_id"], info.shown_status,
-        str(a["abort_reason"]), str(Path(path).resolve()), file_sha256(path), tuple(sorted(present)), analysis_digest(path),
+        str(a["abort_reason"]), str(Path(path).resolve()), file_sha256(path), tuple(sorted(present)), analysis_digest(path, present),
         operator if operator is not None else a["operator"], a["station_name"], a["station_sha256"], a["procedure_name"],
         a["procedure_sha256"], limits.name, limits.model, limits.path, limits.sha256, limits.text, __version__,
         a["started_utc"], a["ended_utc"], utc_now(), tuple(duts),

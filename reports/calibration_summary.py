@@ -63,7 +63,7 @@ def format_summary(title: str, cal: Calibration, residuals: Residuals | None = N
     rows = summary_rows(cal)
     width = max(len(r[0]) for r in rows)
     lines = [title, f"  {cal.n_static} static positions, {cal.n_dynamic} rate plateaus; "
-             f"error correlation time: accel {cal.accelerometer.tau:.3g} s, gyro {cal.gyroscope.tau:.3g} s"]
+             f"error correlation time: accel {_tau(cal.accelerometer.tau)}, gyro {_tau(cal.gyroscope.tau)}"]
     if cal.not_estimated:
         lines.append(f"  {len(cal.not_estimated)} parameter(s) not estimated: the steps do not determine them; "
                      "they keep their assumed values")
@@ -76,3 +76,12 @@ def format_summary(title: str, cal: Calibration, residuals: Residuals | None = N
             f"({residuals.gyro_improvement:.2f} % better)"
         )
     return "\n".join(lines)
+
+
+def _tau(tau: float) -> str:
+    """A correlation time at the top of the fit's search grid is a bound, not a value."""
+    from analysis.least_squares import TAU_GRID
+
+    if tau >= TAU_GRID[-1]:
+        return f">= {TAU_GRID[-1]:.3g} s (the search limit: the step errors drift slower than these steps can tell)"
+    return f"{tau:.3g} s"

@@ -23,10 +23,10 @@ from analysis.error_model import compensate
 from bench import units as u
 from bench.files import write_text_atomic
 from bench.names import safe_filename
-from bench.runstore import RunReader, read_analysis, read_analysis_tables, read_sources
+from bench.runstore import RunReader, read_analysis, read_analysis_tables, read_sources, run_folder
 from reports import figures
 from reports.acceptance import AcceptanceRecord
-from reports.calibration_file import c_header, model_from_document
+from reports.calibration_file import model_from_document
 
 _DEFAULT_UNITS = {  # group -> display unit when the limits name none
     "accel.bias": "mg", "gyro.bias": "deg/h", "accel.scale_factor": "ppm", "gyro.scale_factor": "ppm",
@@ -114,14 +114,13 @@ def _calibration_section(path, imu: str, serial: str, units: dict) -> dict:
         {"title": "Gyroscope (SI)", "text": _matrix_text("K_g", g["matrix"]) + "\n" + f"b_g = {np.round(np.asarray(g['bias']), 12).tolist()} rad/s\n"
          + _matrix_text("G (rad/s per m/s^2)", model.g_sensitivity)},
     ]
-    folder = Path(path).with_suffix("") / safe_filename(serial)
+    folder = run_folder(path) / safe_filename(serial)
     header = folder / "calibration.h"
-    write_text_atomic(header, c_header(doc))
     return {
         "calibration_table": _calibration_table(doc, units),
         "calibration_si": si,
         "calibration_path": str(folder / "calibration.json"),
-        "header_path": str(header),
+        "header_path": str(header) if header.exists() else "",
         "calibration_images": [_image(figures.step_errors(steps, omega, force), "step errors raw and compensated"),
                                _image(figures.residual_bars(attrs), "residuals before and after compensation")],
     }

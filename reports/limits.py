@@ -154,6 +154,7 @@ class Limit:
     where: str
     analysis: str = CALIBRATION
     nonnegative: bool = False
+    uncertain: bool = True  # an estimate that carries a standard uncertainty (not a sigma or a residual itself)
 
     def margin(self, value: float) -> float:
         """SI distance of ``value`` to the nearest limit, positive inside."""
@@ -321,7 +322,8 @@ def _limit(template: str, members, parameter: Parameter, node: Node) -> list[Lim
     where = f"{node.file}:{node.line}"
     return [
         Limit(template.format(member), compare, si.get("low"), si.get("high"), si.get("nominal"), si.get("tolerance"),
-              marginal, required, unit, factor, where, parameter.analysis, parameter.nonnegative)
+              marginal, required, unit, factor, where, parameter.analysis, parameter.nonnegative,
+              not template.split(".")[1].endswith(("_sigma", "residual")))
         for member in members
     ]
 

@@ -21,15 +21,12 @@ from pathlib import Path
 
 from bench.errors import BenchError
 from bench.files import create_new, json_text, write_json_atomic
-from bench.runstore import analysis_digest, file_sha256
+from bench.runstore import analysis_digest, file_sha256, run_folder
 from reports.acceptance import FORMAT, AcceptanceRecord
 
 CURRENT = "report.json"
+LEGACY_PREFIX = "0-version-1-"  # sorts before every record id, as a version-1 record is older than all of them
 _VERIFIED = ("record_sha256", "run_file", "run_file_sha256", "analyses_sha256", "limits_sha256", "limits_text")  # verify reads these
-
-
-def run_folder(run_path: str | Path) -> Path:
-    return Path(run_path).with_suffix("")
 
 
 def records_folder(run_path: str | Path) -> Path:
@@ -65,10 +62,14 @@ def list_records(run_path: str | Path) -> list[StoredRecord]:
     for f in sorted(folder.glob("*.json")) if folder.is_dir() else []:
         try:
             doc = json.loads(f.read_text(encoding="utf-8"))
+            if doc.get("version") == 1:  # before 0.2: no id, no rule, no seal
+                out.append(StoredRecord(f, f.stem, str(doc["evaluated_utc"]), str(doc["outcome"]), str(doc["limits_name"]),
+                                        "simple (version 1, unsealed)"))
+                continue
             rule = doc["decision_rule"]
             out.append(StoredRecord(f, str(doc["record_id"]), str(doc["evaluated_utc"]), str(doc["outcome"]),
                                     str(doc["limits_name"]), f"{rule['rule']} k={rule['k']:g}" if rule["rule"] == "guarded" else rule["rule"]))
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
             out.append(StoredRecord(f, f.stem, "", "", "", "", f"unreadable: {type(exc).__name__}: {exc}"))
     return out
 
@@ -81,12 +82,31 @@ def latest_record_id(run_path: str | Path) -> str | None:
 def store_record(record: AcceptanceRecord, run_path: str | Path) -> Path:
     """Create the record's file (never replacing one), then make it the current
     record. Raises :class:`bench.files.OutputError` if the record could not be
-    stored; nothing else has been written then."""
+    stored; nothing is left written then (a record whose copy as the current
+    one failed is taken back, so the record and report.json never disagree)."""
+    _keep_version_1(run_path)
     document = record.to_json()
     document["record_sha256"] = seal_digest(document)
     path = create_new(records_folder(run_path) / f"{record.record_id}.json", json_text(document).encode("utf-8"))
-    write_json_atomic(run_folder(run_path) / CURRENT, document)
+    try:
+        write_json_atomic(run_folder(run_path) / CURRENT, document)
+    except BaseException:
+        path.unlink(missing_ok=True)
+        raise
     return path
+
+
+def _keep_version_1(run_path: str | Path) -> None:
+    """Before 0.2 the only record was ``report.json``, replaced by each report:
+    move such a record into ``records/`` (first, by name) before a new one replaces it."""
+    current = run_folder(run_path) / CURRENT
+    try:
+        doc = json.loads(current.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return
+    if isinstance(doc, dict) and doc.get("format") == FORMAT and doc.get("version") == 1:
+        stamp = "".join(c for c in str(doc.get("evaluated_utc", "")) if c.isalnum())
+        create_new(records_folder(run_path) / f"{LEGACY_PREFIX}{stamp}.json", current.read_bytes())
 
 
 @dataclass(frozen=True)
@@ -99,7 +119,8 @@ class Check:
 def _run_file(document: dict, record_path: Path) -> Path | None:
     """The run file a record names, or the one beside its folder (a moved run folder)."""
     named = Path(document.get("run_file", ""))
-    beside = record_path.resolve().parent.parent.with_suffix(".h5")
+    folder = record_path.resolve().parent  # RUN/records/ID.json or RUN/report.json
+    beside = (folder.parent if folder.name == "records" else folder).with_suffix(".h5")
     for candidate in (named, beside):
         if candidate.is_file():
             return candidate
@@ -136,7 +157,7 @@ def verify(record_path: str | Path) -> list[Check]:
         same = file_sha256(run) == document["run_file_sha256"]
         checks.append(Check("run file", same, f"{run}: SHA-256 {'matches' if same else 'differs from the record'}"))
         try:
-            digest = analysis_digest(run)
+            digest = analysis_digest(run, document.get("analyses") or ())
         except BenchError as exc:
             checks.append(Check("analyses", False, str(exc)))
         else:

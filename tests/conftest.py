@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
-import textwrap
+import os
+
+# one BLAS thread per test process: xdist already runs one process per core, and threaded BLAS on the
+# small fits here only oversubscribes the machine (measured 8x slower on a loaded 2-core machine)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import textwrap  # noqa: E402
 from pathlib import Path
 
 import pytest

@@ -196,8 +196,8 @@ def test_c_header_compiles_and_holds_the_calibration(calibrated_run, tmp_path):
     if shutil.which("gcc") is None:
         pytest.skip("no C compiler on this machine")
     src = tmp_path / "t.c"
-    src.write_text(f'#include <stdio.h>\n#include "{header}"\nint main(void) {{ printf("%.17g %.17g\\n", K_G[0][1], B_A[2]); '
-                   'double s = 0; for (int i = 0; i < 3; i++) s += K_A[0][i] * K_A_INV[i][0]; printf("%.17g\\n", s); return 0; }\n')
+    src.write_text(f'#include <stdio.h>\n#include "{header}"\nint main(void) {{ printf("%.17g %.17g\\n", BENCH_SIM_0001_K_G[0][1], BENCH_SIM_0001_B_A[2]); '
+                   'double s = 0; for (int i = 0; i < 3; i++) s += BENCH_SIM_0001_K_A[0][i] * BENCH_SIM_0001_K_A_INV[i][0]; printf("%.17g\\n", s); return 0; }\n')
     subprocess.run(["gcc", "-Wall", "-Werror", "-o", str(tmp_path / "t"), str(src)], check=True)
     out = subprocess.run([str(tmp_path / "t")], capture_output=True, text=True, check=True).stdout.split()
     assert float(out[0]) == doc["gyroscope"]["matrix"][0][1] and float(out[1]) == doc["accelerometer"]["bias"][2]

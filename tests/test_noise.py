@@ -83,10 +83,12 @@ def test_bench_noise_on_a_static_run(tmp_path, write):
     assert gz["noise_density_si"] == pytest.approx(0.0015 * D, rel=0.05)
     assert gz["kalman_convergence_s"] <= 60 and doc["channels"]["accel_x"]["kalman_convergence_s"] <= 1.0
     assert gz["residual_rms_after_si"] < gz["residual_rms_before_si"]
-    with h5py.File(path) as f:
-        g = f["analysis/noise/imu1"]
-        assert g["adev"].shape[1] == 6 and np.all(g["adev_low"][()] <= g["adev"][()]) and np.all(g["adev"][()] <= g["adev_high"][()])
-        assert g["kalman_estimate"].shape[1] == 6 and abs(g["kalman_estimate"].shape[0] - 30 * 60 * 10) <= 1
+    from bench.runstore import analysis_path, read_analysis_tables
+
+    g = read_analysis_tables(path, "noise", "imu1")  # stored beside the run file, which is never written again
+    assert analysis_path(path).exists()
+    assert g["adev"].shape[1] == 6 and np.all(g["adev_low"] <= g["adev"]) and np.all(g["adev"] <= g["adev_high"])
+    assert g["kalman_estimate"].shape[1] == 6 and abs(g["kalman_estimate"].shape[0] - 30 * 60 * 10) <= 1
     # with the unit's calibration, the filter sees compensated outputs minus the reference
     with h5py.File(path) as f:
         truth = {k: np.array(v) for k, v in f["imus/imu1/truth"].attrs.items()}

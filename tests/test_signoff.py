@@ -164,7 +164,7 @@ def test_markup_in_every_field_is_escaped(one_position, tmp_path):
 def test_names_are_checked_before_anything_moves(tmp_path, capsys):
     for args, message in ((["--operator", "<b>x</b>"], "--operator '<b>x</b>' holds '<', '>'"),
                           (["--dut", "../../../x"], "holds '/'"), (["--dut", "A" * 300], "300 characters long"),
-                          (["--dut", ".hidden"], "starting with a letter or digit")):
+                          (["--dut", ".hidden"], "starting with a letter or digit"), (["--dut", "records"], "is reserved")):
         assert main(["run", str(PROCEDURES / "multiposition.yaml"), "--out", str(tmp_path), *args]) == 2
         assert message in capsys.readouterr().err
     assert not list(tmp_path.iterdir())  # nothing ran, nothing was written
