@@ -240,7 +240,7 @@ def _cancelled_before_start(plan, args, limits, reason: str) -> int:
     run_id = new_run_id()
     path = Path(args.out) / f"{run_id}.h5"
     writer = RunWriter(path, plan, RunMeta(run_id, "hardware", __version__, args.operator or ""))
-    writer.finish("aborted", reason)
+    writer.finish("aborted", reason, stopped_by="operator")
     print(f"run {run_id}: aborted before the first step ({reason}) -> {path}", file=sys.stderr)
     if limits is not None:
         _report(path, limits, args.operator)

@@ -22,7 +22,7 @@ import numpy as np
 from analysis.kinematics import wrap_angle
 from bench.assembly import Station
 from bench.errors import BenchError, DeviceError, StepTimeout
-from bench.operator import Operator
+from bench.operator import Operator, OperatorCancelled
 from bench.plan import Plan, PlanStep
 from bench.progress import Progress
 from bench.runstore import RunWriter, RunWriteError, StepWriter
@@ -133,7 +133,7 @@ class Sequencer:
 
     # -- the run -----------------------------------------------------------------------------------
     def run(self) -> RunResult:
-        status, reason = "aborted", ""
+        status, reason, stopped_by = "aborted", "", "fault"  # stopped_by: who ended an aborted run (acceptance reads it)
         try:
             # silence is measured from now: a resumed hardware run's clock does not start at 0
             started = self.clock.now()
@@ -149,9 +149,13 @@ class Sequencer:
                     self._run_step(step)
             status = "complete"
         except KeyboardInterrupt:
-            reason = self.stop.reason or "interrupted by the operator (Ctrl-C)"
-        except (Interrupted, RunWriteError) as exc:
+            reason, stopped_by = self.stop.reason or "interrupted by the operator (Ctrl-C)", "operator"
+        except Interrupted as exc:
+            reason, stopped_by = str(exc), "operator"
+        except RunWriteError as exc:
             reason = str(exc)
+        except OperatorCancelled as exc:
+            reason, stopped_by = f"{type(exc).__name__}: {exc}", "operator"
         except BenchError as exc:
             reason = f"{type(exc).__name__}: {exc}"
         except Exception as exc:  # a bug must still leave the table stopped and the data stored
@@ -164,7 +168,7 @@ class Sequencer:
             if self.current is not None:
                 self.current.finish("incomplete", t_end=self.clock.now())
             self._store_link_statistics()
-            self.writer.finish(status, reason, table_stopped=stopped)
+            self.writer.finish(status, reason, table_stopped=stopped, stopped_by="" if status == "complete" else stopped_by)
             self.progress.close()
         if self.writer.broken:  # what the file says is what it held when the disk gave out
             status, reason = "aborted", reason or str(self.writer.failure)

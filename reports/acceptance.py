@@ -226,13 +226,17 @@ def declared_analyses(path) -> tuple[str, ...]:
     return tuple(n for n in names if n in ANALYSES)
 
 
-def stop_outcome(status: str, reason: str) -> str | None:
+def stop_outcome(status: str, reason: str, stopped_by: str | None = None) -> str | None:
     """``aborted`` if the operator stopped the run, ``incomplete`` if it ended
-    without completing for another reason, None for a complete run."""
+    without completing for another reason, None for a complete run.
+    ``stopped_by`` is the run file's own word (``operator`` / ``fault``); files
+    written before it existed are judged by their reason's wording."""
     if status == "complete":
         return None
-    operator = reason.startswith(("interrupted by the operator", "stopped by signal", "OperatorCancelled", "the operator cancelled"))
-    return "aborted" if status == "aborted" and operator else "incomplete"
+    if stopped_by is None:
+        stopped_by = "operator" if reason.startswith(("interrupted by the operator", "stopped by signal", "OperatorCancelled",
+                                                      "the operator cancelled")) else "fault"
+    return "aborted" if status == "aborted" and stopped_by == "operator" else "incomplete"
 
 
 def _missing_note(limit: Limit, stopped: str | None, expected: set[str], present: set[str]) -> str:
@@ -311,7 +315,7 @@ def evaluate(path, limits: Limits, operator: str | None = None, record_id: str =
     """Evaluate a stored run's analyses against ``limits`` under their decision rule."""
     info = read_run_info(path)
     a = info.attrs
-    stopped = stop_outcome(info.status, str(a["abort_reason"]))
+    stopped = stop_outcome(info.status, str(a["abort_reason"]), a.get("stopped_by"))
     measured = measurements_of_run(path) if not stopped else {}
     present = {name for name in ANALYSES if read_analysis(path, name)} if not stopped else set()
     expected = set(declared_analyses(path)) | present

@@ -295,3 +295,80 @@ def test_the_certificate_names_equipment_due_dates_and_ambient(tmp_path, station
         from bench.station import load_station
 
         load_station(bad)
+
+
+def test_a_record_whose_current_copy_fails_is_taken_back(one_position, tmp_path, capsys):
+    run = tmp_path / one_position.name
+    shutil.copy(one_position, run)
+    (run.with_suffix("") / "report.json").mkdir(parents=True)  # the current record's place is taken
+    assert main(["report", str(run), "--limits", str(LIMITS / "tactical-mems.yaml")]) == 1
+    assert "FAILED: the acceptance record could not be stored" in capsys.readouterr().err
+    assert not list((run.with_suffix("") / "records").glob("*.json"))  # no record that the message says is not valid
+
+
+def test_a_version_1_record_is_kept_when_a_new_one_is_made(one_position, tmp_path, capsys):
+    run = tmp_path / one_position.name
+    shutil.copy(one_position, run)
+    old = {"format": "bench-acceptance", "version": 1, "outcome": "pass", "evaluated_utc": "2026-01-02T03:04:05.000Z",
+           "limits_name": "tactical-mems", "duts": []}
+    (run.with_suffix("")).mkdir()
+    (run.with_suffix("") / "report.json").write_text(json.dumps(old))
+    main(["report", str(run), "--limits", str(LIMITS / "tactical-mems.yaml")])
+    records = sorted((run.with_suffix("") / "records").glob("*.json"))
+    assert len(records) == 2 and json.loads(records[0].read_text()) == old  # kept, and listed first (it is older)
+    main(["show", str(run)])
+    out = capsys.readouterr().out
+    assert "simple (version 1, unsealed)" in out and "2 acceptance record(s)" in out
+
+
+def test_a_later_analysis_of_another_kind_does_not_break_a_record(one_position, tmp_path, capsys):
+    from bench.runstore import write_analysis
+
+    run = tmp_path / one_position.name
+    shutil.copy(one_position, run)
+    limits = tmp_path / "l.yaml"
+    limits.write_text("limits: l\nparameters:\n  accel.bias: {compare: GELE, low: -1000 mg, high: 1000 mg}\n")
+    main(["report", str(run), "--limits", str(limits)])
+    (record,) = (run.with_suffix("") / "records").glob("*.json")
+    write_analysis(run, "noise", "imu1", {"noise_json": json.dumps({"channels": {}})}, {})  # e.g. bench noise afterwards
+    assert main(["verify", str(record)]) == 0
+
+
+def test_unfitted_noise_terms_and_estimates_without_uncertainty_are_not_judged():
+    from reports.acceptance import _noise_values, _row
+    from reports.limits import Limits
+
+    values = _noise_values({"channels": {"gyro_x": {"noise_density_si": 1e-4, "terms_si": {
+        "gm_sigma": 0.0, "gm_sigma_sigma": 0.0, "gm_tau": 0.0, "random_walk": 2e-4, "random_walk_sigma": 1e-6}}}})
+    assert values["gyro.gauss_markov_sigma.x"][0] is None and "found no such term" in values["gyro.gauss_markov_sigma.x"][2]
+    assert values["gyro.gauss_markov_tau.x"][0] is None
+    guarded = Limits("t", "", "", "", (), GUARDED)
+    lim = Limit("gyro.bias.x", "LE", None, 1.0, None, None, 0.0, False, "", 1.0, "here")
+    row = _row(lim, (0.5, None, ""), guarded, None, {"calibration"}, {"calibration"})
+    assert row.outcome == "not measured" and row.counts and "guarded rule cannot decide" in row.note
+    simple = Limits("t", "", "", "", (), DecisionRule("simple"))
+    assert _row(lim, (0.5, None, ""), simple, None, {"calibration"}, {"calibration"}).outcome == "pass"  # simple: compared
+
+
+def test_who_stopped_a_run_is_stored_and_decides_aborted_or_incomplete(tmp_path):
+    import io
+
+    from bench.operator import TerminalOperator
+    from bench.plan import compile_plan
+    from bench.procedure import load_procedure
+    from bench.runner import run_plan
+    from bench.runstore import read_run_info
+    from bench.station import load_station
+    from reports.acceptance import evaluate, stop_outcome
+
+    proc = tmp_path / "p.yaml"
+    proc.write_text("procedure: p\nsteps:\n  - prompt: {message: Mount the DUT}\n  - position: {attitude: {up: +z}, record: 1 s}\n")
+    outcome = run_plan(compile_plan(load_procedure(proc), load_station()), tmp_path, TerminalOperator(io.StringIO("q\n")), seed=1)
+    assert read_run_info(outcome.path).attrs["stopped_by"] == "operator"
+    assert evaluate(outcome.path, load_limits(LIMITS / "tactical-mems.yaml")).outcome == "aborted"
+    # the stored word wins over the reason's wording; old files without it are judged by the wording
+    assert stop_outcome("aborted", "interrupted by the operator (Ctrl-C)", "fault") == "incomplete"
+    assert stop_outcome("aborted", "DeviceError: table axis outer reports FAULT", "operator") == "aborted"
+    assert stop_outcome("aborted", "stopped by signal SIGTERM") == "aborted"
+    assert stop_outcome("aborted", "DeviceError: IMU imu1 has sent no sample") == "incomplete"
+    assert stop_outcome("running", "", None) == "incomplete" and stop_outcome("complete", "") is None
