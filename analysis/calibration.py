@@ -184,10 +184,9 @@ def _fit_rows(sensor: str, rows: list[list[_Term]], targets: list[np.ndarray], t
     fitted = {t.field for row in rows for t in row}
     values = {"matrix": np.array(matrix0, dtype=float), "bias": np.zeros(3),
               "g_sensitivity": None if g0 is None else np.array(g0, dtype=float)}
-    sigmas = {f: (np.zeros(3 if f == "bias" else (3, 3)) if f in fitted else None) for f in _FIELDS}
-    for row in rows:
-        for t in row:
-            sigmas[t.field][t.index] = np.nan
+    # NaN (null in calibration.json) for every element not fitted: not estimated, or not in the model at all
+    # (the off-diagonal g-sensitivity of the diagonal model is an assumption, not a zero known exactly)
+    sigmas = {f: (np.full(3 if f == "bias" else (3, 3), np.nan) if f in fitted else None) for f in _FIELDS}
     designs, ys, fit_rows = [], [], []
     for i, (row, use) in enumerate(zip(rows, kept)):
         y = targets[i] - sum((t.assumed * t.column.values for t in row if t not in use), np.zeros(len(time)))

@@ -23,6 +23,11 @@ WGS84_E2 = 0.00669437999013  # first eccentricity squared
 WGS84_M = 0.00344978650684  # omega^2 a^2 b / GM
 
 
+HEIGHT_RANGE = (-500.0, 10_000.0)
+"""m: heights for which :func:`normal_gravity` (with its height terms) is used
+for a bench: from below the Dead Sea shore (-430 m) to above any laboratory."""
+
+
 def normal_gravity(latitude_rad: float, height_m: float = 0.0) -> float:
     """WGS-84 normal gravity magnitude in m/s^2 (Somigliana, with the
     second-order height correction of TR8350.2 eq. 4-3).

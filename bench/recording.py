@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from analysis.deterministic import DYNAMIC, StepMeans, calibrate, residuals
-from analysis.earth import normal_gravity
+from analysis.earth import HEIGHT_RANGE, normal_gravity
 from analysis.segmentation import Segment, find_segments
 from bench.errors import ConfigError
 from bench.names import check_serial
@@ -32,7 +32,6 @@ COLUMNS = (
 )
 MAX_SAMPLE_INTERVAL = 0.5  # s: an IMU recording sampled slower than 2 Hz is taken for a time column in another unit
 LATITUDE_LIMIT = 90.0  # deg
-HEIGHT_RANGE = (-500.0, 10_000.0)  # m: from below the Dead Sea shore (-430 m) to above any laboratory
 
 
 @dataclass(frozen=True, eq=False)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from analysis.earth import Site
+from analysis.earth import HEIGHT_RANGE, Site
 from analysis.error_model import ImuErrorModel, Stochastic
 from analysis.kinematics import AxisChain
 from bench import units as u
@@ -38,7 +38,6 @@ IMU_BACKENDS = ("simulated", "stim300")
 STIM300_RATES_HZ = (125.0, 250.0, 500.0, 1000.0, 2000.0)
 BUILTIN_STATION = "simulated.yaml"
 # Plausible ranges (SI): beyond them a value is a typo or a unit mistake.
-HEIGHT_RANGE = (-500.0, 10_000.0)  # m: where WGS-84 normal gravity with its height terms holds for a bench
 MAX_HEADING = 2 * math.pi
 MAX_RANGE_ANGLE = 20 * math.pi  # rad: a limited axis' cable wrap, ten turns either way
 MAX_RATE = math.radians(36_000.0)  # rad/s: 100 rev/s
@@ -149,7 +148,7 @@ def load_station(path: str | Path | None = None) -> StationConfig:
         root = load_text(text, label)
     else:
         root, text = load_file(path)
-        label = str(path)
+        label = str(Path(path).resolve())  # absolute: a run resumed from another folder finds it again
     return parse_station(root, text, label)
 
 

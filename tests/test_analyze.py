@@ -104,7 +104,9 @@ def test_csv_recording_gives_the_same_calibration_within_sigmas(calibration_run,
         a, b = getattr(from_csv, triad), getattr(from_run, triad)
         assert np.all(np.abs(a.bias - b.bias) < b.bias_sigma)
         assert np.all(np.abs(a.matrix - b.matrix) < b.matrix_sigma)
-    assert np.all(np.abs(from_csv.gyroscope.g_sensitivity - from_run.gyroscope.g_sensitivity) <= from_run.gyroscope.g_sensitivity_sigma)
+    g_sigma = from_run.gyroscope.g_sensitivity_sigma
+    assert np.all(np.isnan(g_sigma) == ~np.eye(3, dtype=bool))  # the diagonal model fits the diagonal only: no sigma off it
+    assert np.all(np.abs(from_csv.gyroscope.g_sensitivity - from_run.gyroscope.g_sensitivity)[np.eye(3, dtype=bool)] <= np.diag(g_sigma))
     r = subprocess.run([sys.executable, "-m", "bench", "analyze", str(csv), "--latitude", "39.93", "--height", "938", "--dut", "SN9"],
                        capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert r.returncode == 0, r.stderr

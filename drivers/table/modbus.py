@@ -215,6 +215,9 @@ class ModbusTable:
         if head[mm.Input.GLOBAL_STATUS] & mm.GlobalStatus.WATCHDOG_TRIPPED:
             # the table stopped itself when a previous host went away; it is at rest
             log.warning("the table's watchdog had tripped (a previous session ended without closing); resetting it")
+            # off first: the previous session's period still runs, and would trip again between the resets
+            # and this session's first heartbeat on a slow host
+            self._write(mm.Holding.WATCHDOG_MS, [0], "turning the watchdog off while resetting it")
             for i in range(len(self.axes)):
                 self._command(i, mm.Command.RESET)
         self._write(mm.Holding.WATCHDOG_MS, [round(self.link.watchdog * 1000)], "setting the watchdog")
