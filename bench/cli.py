@@ -280,8 +280,9 @@ def _report(path, limits, operator) -> int:
                 sigma = "" if m.sigma is None else f" ± {m.sigma:.3g}"
                 print(f"  {shown:<11} {m.name:<28} {m.value:>12.5g}{sigma} {m.unit:<16} margin {m.margin:.4g}")
     rule = record.decision_rule
-    print(f"decision rule: {rule['rule']}" + (f", guard band w = {rule['k']:g} u" if rule["rule"] == "guarded" else "")
-          + f"; uncertainties expanded with k = {rule['k']:g} (about {100 * rule['coverage_probability']:.0f} % coverage)")
+    if limits.limits:
+        print(f"decision rule: {rule['rule']}" + (f", guard band w = {rule['k']:g} u" if rule["rule"] == "guarded" else "")
+              + f"; uncertainties expanded with k = {rule['k']:g} (about {100 * rule['coverage_probability']:.0f} % coverage)")
     low_tur = sorted({m.name for d in record.duts for m in d.measurements if m.tur_low})
     if low_tur:
         print(f"warning: test uncertainty ratio below 4:1 for {len(low_tur)} measurement(s): {', '.join(low_tur[:6])}"
