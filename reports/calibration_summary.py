@@ -18,8 +18,11 @@ def _pm(value: float, sigma, fmt: str) -> str:
 
 
 def _sigma(sigmas, index, factor: float):
-    """The sigma in display units; None for a quantity given to the fit (no sigma array)."""
-    return None if sigmas is None else sigmas[index] * factor
+    """The sigma in display units; None for a quantity the fit did not estimate
+    (no sigma array, or NaN: not estimated, or not in the model)."""
+    if sigmas is None or not np.isfinite(sigmas[index]):
+        return None
+    return sigmas[index] * factor
 
 
 def _triad_rows(name: str, matrix, matrix_sigma, bias, bias_sigma, bias_factor: float, bias_unit: str, bias_fmt: str):

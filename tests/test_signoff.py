@@ -372,3 +372,15 @@ def test_who_stopped_a_run_is_stored_and_decides_aborted_or_incomplete(tmp_path)
     assert stop_outcome("aborted", "stopped by signal SIGTERM") == "aborted"
     assert stop_outcome("aborted", "DeviceError: IMU imu1 has sent no sample") == "incomplete"
     assert stop_outcome("running", "", None) == "incomplete" and stop_outcome("complete", "") is None
+
+
+def test_a_static_calibration_prints_no_number_for_what_it_did_not_estimate(tmp_path, capsys):
+    assert main(["run", str(PROCEDURES / "multiposition.yaml"), "--out", str(tmp_path), "-q", "--seed", "4"]) == 0
+    out = capsys.readouterr().out
+    assert "nan" not in out.lower() and "gyro x scale factor                   not estimated" in out
+    assert "g-sensitivity xy" not in out  # not in the diagonal model: neither a value nor a sigma
+    (run,) = tmp_path.glob("*.h5")
+    doc = json.loads((run.with_suffix("") / "SIM-0001" / "calibration.json").read_text())
+    g = doc["gyroscope"]["g_sensitivity_sigma"]
+    assert all((g[i][j] is None) == (i != j) for i in range(3) for j in range(3))
+    assert doc["gyroscope"]["matrix_sigma"] is None or all(x is None for row in doc["gyroscope"]["matrix_sigma"] for x in row)
