@@ -161,8 +161,12 @@ def _resume(args) -> int:
     operator = AutoOperator() if simulated or args.yes else TerminalOperator()
     first, n = point.first_step, len(plan.steps)
     stored = f"steps 0-{first - 1} are" if first > 1 else "step 0 is"
-    print(f"resuming run {point.run_id} at {step_number(first, n)}"
-          + (f"; {stored} stored and re-simulated first, unrecorded" if simulated and first else ""), file=sys.stderr)
+    if first >= n:
+        print(f"finishing run {point.run_id}: all {n} steps are stored; the table is stopped and the run marked complete",
+              file=sys.stderr)
+    else:
+        print(f"resuming run {point.run_id} at {step_number(first, n)}"
+              + (f"; {stored} stored and re-simulated first, unrecorded" if simulated and first else ""), file=sys.stderr)
     progress = Progress(len(plan.steps), plan.estimated_duration, enabled=not args.quiet)
     outcome = run_plan(plan, None, operator, operator_name=args.operator or "", progress=progress, resume=point)
     return _ended(plan, outcome, limits, args.operator)

@@ -112,7 +112,7 @@ def resume_point(path: str | Path, procedure: str | Path | None = None, station:
     fresh = [plan_entry(s, config.table.axis_names) for s in plan.steps]
     if _plan_without_sources(json.loads(json.dumps(fresh))) != _plan_without_sources(sources.plan):
         raise BenchError(f"{path}: cannot resume: this software compiles the procedure into a different plan than the run's")
-    if first >= len(plan.steps):
-        raise BenchError(f"{path}: every step is complete; nothing to resume")
+    # every step complete but the run not marked so (killed between its last step and its end): resuming
+    # it runs no step, stops the table and marks the run complete
     seed = None if int(a["seed"]) < 0 else int(a["seed"])
     return ResumePoint(path, plan, first, str(a["run_id"]), seed, str(a["mode"]), last_time, str(a["started_utc"]))

@@ -674,7 +674,7 @@ add(
     error("a live run: resume", "run-file", COMMANDS["resume"], "{run}", "open for writing by another process", setup=live_run(True)),
     error("a live run: replay", "run-file", COMMANDS["replay"], "{run}", "no complete step to replay", setup=live_run(True)),
     handled("a live run: export", "run-file", COMMANDS["export"], "imu1: 321 samples ->", setup=live_run(True), check=a_csv),
-    handled("a live run with its steps complete: resume", "run-file", COMMANDS["resume"], "every step is complete; nothing to resume",
+    handled("a live run with its steps complete: resume", "run-file", COMMANDS["resume"], "open for writing by another process",
             setup=live_run(False), code=2),
     error("format_version 1.5", "run-file", COMMANDS["show"], "{run}", "format_version is 1.5, expected a whole number",
           setup=changed_run(lambda f: f.attrs.__setitem__("format_version", 1.5))),

@@ -384,3 +384,20 @@ def test_a_static_calibration_prints_no_number_for_what_it_did_not_estimate(tmp_
     g = doc["gyroscope"]["g_sensitivity_sigma"]
     assert all((g[i][j] is None) == (i != j) for i in range(3) for j in range(3))
     assert doc["gyroscope"]["matrix_sigma"] is None or all(x is None for row in doc["gyroscope"]["matrix_sigma"] for x in row)
+
+
+def test_a_run_killed_after_its_last_step_is_finished_by_resume(tmp_path, capsys):
+    proc = tmp_path / "p.yaml"
+    proc.write_text("procedure: p\nsteps:\n  - position: {attitude: {up: +z}, record: 1 s}\n  - position: {attitude: {up: +x}, record: 1 s}\n")
+    assert main(["run", str(proc), "--out", str(tmp_path / "runs"), "-q", "--seed", "9"]) == 0
+    (run,) = (tmp_path / "runs").glob("*.h5")
+    with h5py.File(run, "a") as f:  # what a SIGKILL between the last step's end and the run's end leaves
+        f.attrs.update(status="running", ended_utc="")
+    capsys.readouterr()
+    assert main(["run", "--resume", str(run), "-q"]) == 0
+    assert "finishing run" in capsys.readouterr().err
+    from bench.runstore import check_run, read_run_info
+
+    info = read_run_info(run)
+    assert info.status == "complete" and info.attrs["steps_completed"] == 2 and info.attrs["table_stopped"]
+    assert all(c.intact for c in check_run(run))
