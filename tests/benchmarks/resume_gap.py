@@ -4,10 +4,13 @@ calibration's sigmas? In-process model, in virtual time: session 1 runs
 GAP seconds pass, in which the IMU's Gauss-Markov biases decorrelate, so
 session 2 continues on a fresh IMU state. Its stored times are either true
 (the clock counts the gap, as ``bench run --resume`` does now) or squeezed to
-1 s (as its clock did before); the data are the same. Prints the z-scores
-(estimate - truth) / sigma of all 27 parameters over the seeds.
+1 s (as its clock did before); the data are the same. JUMP_MG, if given,
+shifts the accelerometer biases of session 2 by JUMP_MG * (1, -1, 0.5) mg, as
+an IMU powered off and on between the sessions would (its turn-on bias).
+Prints the z-scores (estimate - truth) / sigma of all 27 parameters over the
+seeds, and the accelerometer's fitted error correlation time.
 
-    python tests/benchmarks/resume_gap.py [K] [GAP_S] [SEEDS] [STATION]
+    python tests/benchmarks/resume_gap.py [K] [GAP_S] [SEEDS] [STATION] [JUMP_MG]
 
 The figures are in docs/replay-and-resume.md (a resumed hardware run's clock).
 """
@@ -17,6 +20,7 @@ from __future__ import annotations
 import logging
 import sys
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -37,8 +41,10 @@ from bench.station import load_station
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def resumed_run(config, seed: int, k: int, gap: float, true_times: bool, out: Path) -> np.ndarray:
-    """z-scores of a run faulted at step ``k`` and resumed ``gap`` s later."""
+def resumed_run(config, seed: int, k: int, gap: float, true_times: bool, out: Path,
+                jump_mg: float = 0.0) -> tuple[np.ndarray, float]:
+    """z-scores of a run faulted at step ``k`` and resumed ``gap`` s later, and
+    the accelerometer's error correlation time, s."""
     plan = compile_plan(load_procedure(ROOT / "procedures" / "calibration.yaml"), config)
     first = build_station(config, seed, VirtualClock())
     fault_at = plan.steps[k].estimated_start + 3.0
@@ -55,7 +61,10 @@ def resumed_run(config, seed: int, k: int, gap: float, true_times: bool, out: Pa
     point = resume_point(outcome.path)
     clock = VirtualClock()
     clock.set(point.last_time + (gap if true_times else 1.0))
-    second = build_station(config, seed + 100_000, clock)  # other noise, as after minutes of drift
+    imu = config.imus[0]
+    jumped = replace(imu.truth, accel_bias=imu.truth.accel_bias + np.array([1.0, -1.0, 0.5]) * jump_mg * 9.80665e-3)
+    second = build_station(replace(config, imus=(replace(imu, truth=jumped), *config.imus[1:])), seed + 100_000,
+                           clock)  # other noise, as after minutes of drift
     writer = RunWriter.resume(outcome.path, point.plan, point.first_step, "benchmark")
     assert Sequencer(point.plan, second, writer, AutoOperator()).run().status == "complete"
     second.close()
@@ -67,22 +76,25 @@ def resumed_run(config, seed: int, k: int, gap: float, true_times: bool, out: Pa
                             np.diag(g.g_sensitivity_sigma)])
     true = np.concatenate([truth.accel_bias, truth.accel_matrix.ravel(), truth.gyro_bias, truth.gyro_matrix.ravel(),
                            np.diag(truth.g_sensitivity)])
-    return (value - true) / sigma
+    return (value - true) / sigma, a.tau
 
 
-def main(k: int = 14, gap: float = 900.0, seeds: int = 4, station: str | None = None) -> None:
+def main(k: int = 14, gap: float = 900.0, seeds: int = 4, station: str | None = None, jump_mg: float = 0.0) -> None:
     logging.disable(logging.CRITICAL)
     config = load_station(station)
     with tempfile.TemporaryDirectory() as tmp:
         for true_times in (False, True):
-            z = np.array([resumed_run(config, seed, k, gap, true_times, Path(tmp) / f"{true_times}-{seed}")
-                          for seed in range(1, seeds + 1)])
+            runs = [resumed_run(config, seed, k, gap, true_times, Path(tmp) / f"{true_times}-{seed}", jump_mg)
+                    for seed in range(1, seeds + 1)]
+            z, taus = np.array([r[0] for r in runs]), [r[1] for r in runs]
             label = "true times    " if true_times else "squeezed to 1 s"
             print(f"{label}: fault at step {k}, {gap:g} s gap, {seeds} seeds: max |z| {np.abs(z).max():.1f}, "
-                  f"beyond 3 sigma {int((np.abs(z) > 3).sum())} of {z.size}, rms z {np.sqrt(np.mean(z ** 2)):.2f}")
+                  f"beyond 3 sigma {int((np.abs(z) > 3).sum())} of {z.size}, rms z {np.sqrt(np.mean(z ** 2)):.2f}, "
+                  f"accel tau {', '.join(f'{t:.3g}' for t in taus)} s")
 
 
 if __name__ == "__main__":
     args = sys.argv[1:]
     main(int(args[0]) if args else 14, float(args[1]) if len(args) > 1 else 900.0,
-         int(args[2]) if len(args) > 2 else 4, args[3] if len(args) > 3 else None)
+         int(args[2]) if len(args) > 2 else 4, args[3] if len(args) > 3 and args[3] != "-" else None,
+         float(args[4]) if len(args) > 4 else 0.0)
