@@ -15,21 +15,29 @@ thread (many-threaded dot products inside per-tau loops were measured to
 stall a 2-core machine). Sharing the taus between two threads was measured
 here to gain 6 %: the loop is bound by memory bandwidth, so it stays serial.
 
-Confidence intervals: chi-square with the equivalent degrees of freedom of
-NIST SP 1065 (its simple approximations per noise type), the noise type at
-each tau identified by the lag-1 autocorrelation method. On the Stable32 OCXO
-reference they reproduce Stable32's 68.3 % bounds to within 4e-3 (Greenhall's
-exact EDF algorithm, which Stable32 1.60 uses, would come closer).
+Confidence intervals: chi-square with Greenhall's equivalent degrees of
+freedom (Greenhall and Riley, 2003: what Stable32 uses; allantools'
+implementation), the noise type at each tau identified by the lag-1
+autocorrelation method (Riley and Greenhall, 2004) among the types of rate
+data, alpha 0 (white rate noise), -1 (flicker) and -2 (rate random walk), by
+default. Where fewer than 32 blocks leave the method nothing to go on, the
+type of these giving the fewest degrees of freedom is taken (the widest
+bounds, never a type carried from a shorter tau); a fitted noise model gives
+better ones (:func:`with_edf`, as ``bench noise`` does). On the Stable32 OCXO
+reference, with Stable32's noise types, the bounds agree with Stable32's to
+4e-4.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+import allantools
 import numpy as np
 from scipy.stats import chi2
 from threadpoolctl import threadpool_limits
 
+RATE_TYPES = (-2, 0)  # noise exponents of rate data: rate random walk, flicker, white rate noise
 CHUNK = 1 << 13  # second differences evaluated at once: 64 KiB, measured fastest here (5.1 s vs 6-7 s for 16-64 Ki)
 
 
@@ -95,40 +103,31 @@ def edf_overlapping(n_phase: int, m: int, alpha: int) -> float:
     """Equivalent degrees of freedom of the overlapping Allan variance for
     power-law noise of exponent ``alpha`` (2 white PM ... -2 random-walk FM;
     for rate data of an IMU: 0 white rate noise, -1 flicker, -2 rate random
-    walk), ``n_phase`` integrated points, averaging factor ``m``: the
-    approximations of NIST SP 1065 sec. 5.2.3 (Howe, Allan and Barnes)."""
-    n = float(n_phase)
-    if alpha >= 2:
-        return (n + 1) * (n - 2 * m) / (2 * (n - m))
-    if alpha == 1:
-        return float(np.exp(np.sqrt(np.log((n - 1) / (2 * m)) * np.log((2 * m + 1) * (n - 1) / 4))))
-    if alpha == 0:
-        return (3 * (n - 1) / (2 * m) - 2 * (n - 2) / n) * 4 * m * m / (4 * m * m + 5)
-    if alpha == -1:
-        return 2 * (n - 2) / (2.3 * n - 4.9) if m == 1 else 5 * n * n / (4 * m * (n + 3 * m))
-    return (n - 2) / m * ((n - 1) ** 2 - 3 * m * (n - 1) + 4 * m * m) / (n - 3) ** 2
+    walk), ``n_phase`` integrated points, averaging factor ``m``: Greenhall's
+    algorithm (allantools.edf_greenhall)."""
+    return float(allantools.edf_greenhall(alpha=int(alpha), d=2, m=int(m), N=int(n_phase), overlapping=True, modified=False))
 
 
-def noise_exponent(x: np.ndarray, m: int, previous: int = 0) -> int:
+def noise_exponent(x: np.ndarray, m: int, alpha_range: tuple[int, int] = RATE_TYPES) -> int | None:
     """Power-law exponent alpha of rate (frequency) data at averaging factor m
     by the lag-1 autocorrelation method (Riley and Greenhall, 2004), from the
     integrated series ``x`` (:func:`_integrated`): average in blocks of m
     (differences of x at stride m, so this costs n/m), difference until the
     lag-1 autocorrelation r1 gives delta = r1 / (1 + r1) < 0.25 (at most
-    twice), alpha = -2 (delta + d). With fewer than 32 blocks the previous
-    tau's exponent is kept."""
+    twice), alpha = -2 (delta + d), clipped to ``alpha_range``. None with
+    fewer than 32 blocks: too few to tell."""
     blocks = (len(x) - 1) // m
     if blocks < 32:
-        return previous
+        return None
     z = np.diff(x[: blocks * m + 1 : m]) / m
     for d in range(3):
         z = z - z.mean()
         r1 = float(np.dot(z[:-1], z[1:]) / np.dot(z, z)) if np.any(z) else 0.0
         delta = r1 / (1.0 + r1)
         if delta < 0.25 or d == 2:
-            return int(np.clip(round(-2.0 * (delta + d)), -2, 2))
+            return int(np.clip(round(-2.0 * (delta + d)), *alpha_range))
         z = np.diff(z)
-    return previous  # not reached
+    return None  # not reached
 
 
 def _bounds(adev: float, edf: float, confidence: float = 0.683) -> tuple[float, float]:
@@ -137,11 +136,22 @@ def _bounds(adev: float, edf: float, confidence: float = 0.683) -> tuple[float, 
     return adev * float(np.sqrt(edf / lo_q)), adev * float(np.sqrt(edf / hi_q))
 
 
-def overlapping_adev(rate, rate_hz: float, taus_s=None, alpha=None) -> AllanDeviation:
+def with_edf(adev: AllanDeviation, edf: np.ndarray) -> AllanDeviation:
+    """The same Allan deviation with its bounds from other degrees of freedom
+    (same shape as ``adev.adev``), e.g. those of a fitted noise model."""
+    edf = np.asarray(edf, dtype=float)
+    low, high = np.empty_like(edf), np.empty_like(edf)
+    for idx in np.ndindex(edf.shape):
+        low[idx], high[idx] = _bounds(float(adev.adev[idx]), float(edf[idx]))
+    return replace(adev, low=low, high=high, edf=edf)
+
+
+def overlapping_adev(rate, rate_hz: float, taus_s=None, alpha=None, alpha_range: tuple[int, int] = RATE_TYPES) -> AllanDeviation:
     """Overlapping Allan deviation of ``rate`` (n,) or (n, channels) sampled at
     ``rate_hz``, with 68.3 % confidence intervals. ``alpha`` fixes the noise
     exponent per tau (an int or one per tau, as Stable32 lists it); by default
-    it is identified from the data at every tau."""
+    it is identified from the data at every tau, among ``alpha_range``
+    (the rate-data types; (-2, 2) for an oscillator's frequency data)."""
     y = np.asarray(rate)
     single = y.ndim == 1
     y2 = y.reshape(len(y), -1)
@@ -153,10 +163,11 @@ def overlapping_adev(rate, rate_hz: float, taus_s=None, alpha=None) -> AllanDevi
     with threadpool_limits(limits=1):
         for c in range(y2.shape[1]):
             x = _integrated(y2[:, c])
-            a = 0
             for k, mk in enumerate(m):
                 out[k, c] = np.sqrt(_avar(x, int(mk), buffer))
-                a = int(given[k]) if given is not None else noise_exponent(x, int(mk), a)
+                a = int(given[k]) if given is not None else noise_exponent(x, int(mk), alpha_range)
+                if a is None:  # too few blocks to identify: the type of the widest bounds
+                    a = min(range(alpha_range[0], alpha_range[1] + 1), key=lambda t: edf_overlapping(len(x), int(mk), t))
                 alphas[k, c] = a
                 edf[k, c] = edf_overlapping(len(x), int(mk), a)
                 low[k, c], high[k, c] = _bounds(out[k, c], edf[k, c])

@@ -311,14 +311,20 @@ def _refuse_live(path: Path, doing: str) -> None:
         raise BenchError(f"{path}: the run is still being written by another process; {doing} it once it has ended")
 
 
-def _noise_run(path, out_dir, calibrations) -> int:
-    from bench.noise import analyze_noise
+def _noise_run(path, out_dir, calibrations, dut: str = "recording") -> int:
+    from bench.noise import analyze_noise, analyze_noise_recording
     from reports.noise_summary import format_noise_summary
 
-    for r in analyze_noise(path, out_dir, calibrations):
+    if path.suffix.lower() == ".csv":
+        if calibrations:
+            raise BenchError(f"{path}: --calibration applies to run files; a recording's noise is that of its outputs")
+        results = [analyze_noise_recording(path, out_dir, dut)]
+    else:
+        results = analyze_noise(path, out_dir, calibrations)
+    for r in results:
         doc = json.loads(r.path.read_text())
         print(format_noise_summary(f"noise of {r.imu} (DUT {r.serial}), {r.duration_s:.0f} s at {r.rate_hz:g} Hz -> {r.path}",
-                                   doc["channels"]))
+                                   doc["channels"], r.duration_s))
     return EXIT_OK
 
 
@@ -327,7 +333,7 @@ def cmd_noise(args) -> int:
     for item in args.calibration or []:
         imu, _, file = item.rpartition("=")
         calibrations[imu or "imu1"] = file
-    return _noise_run(Path(args.run), args.out, calibrations)
+    return _noise_run(Path(args.run), args.out, calibrations, args.dut)
 
 
 def cmd_report(args) -> int:
@@ -636,8 +642,9 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--operator", help="operator signing off (default: the run's)")
     report.set_defaults(func=cmd_report)
 
-    noise = sub.add_parser("noise", help="Allan deviation, noise terms and Kalman bias tracking of a static run")
-    noise.add_argument("run")
+    noise = sub.add_parser("noise", help="Allan deviation, noise terms and Kalman bias tracking of a static run or recording")
+    noise.add_argument("run", help="RUN.h5, or RECORDING.csv (docs/csv-import.md; its ref_* columns may be left out)")
+    noise.add_argument("--dut", default="recording", help="CSV only: the DUT serial (default: 'recording')")
     noise.add_argument("--out", help="folder for SERIAL/noise.json (default: beside the run, named after it)")
     noise.add_argument("--calibration", action="append", metavar="[IMU=]FILE",
                        help="calibration.json to compensate an IMU's outputs before tracking (default IMU: imu1)")

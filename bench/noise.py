@@ -2,11 +2,13 @@
 
 For every IMU: the longest completed static step (a `noise`-tagged one if
 there is any), its six channels over the record window; the overlapping
-Allan deviation with confidence intervals; the noise terms and Gauss-Markov
-parameters fitted to it, the correlation time also from the autocorrelation;
-then the paper's 6-state Kalman filter run over the record with the fitted
-parameters, its convergence times and the residuals before and after removing
-the tracked bias. Written as ``OUT/SERIAL/noise.json`` and stored as
+Allan deviation with confidence intervals; the noise model fitted to the
+Allan variances at octave taus, each term only where the data show it
+(:mod:`analysis.noise_terms`), the correlation time also from the
+autocorrelation; then, for every channel with a Gauss-Markov bias, the
+paper's Kalman filter run over the record with the fitted parameters, its
+convergence time and the residuals before and after removing the tracked
+bias (a channel without one has nothing to track and says so). Written as ``OUT/SERIAL/noise.json`` and stored as
 analysis ``noise/IMU`` in the run's analysis store (:func:`bench.runstore.write_analysis`).
 
 Measurements for the filter are the compensated outputs minus the reference
@@ -19,15 +21,15 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from analysis.allan import AllanDeviation, overlapping_adev
+from analysis.allan import AllanDeviation, overlapping_adev, with_edf
 from analysis.error_model import compensate
 from analysis.gauss_markov import TrackResult, track
-from analysis.noise_terms import NoiseTerms, correlation_time_acf, fit_noise_terms
+from analysis.noise_terms import NoiseTerms, correlation_time_acf, fit_noise_terms, octave_taus
 from analysis.reference import step_reference
 from bench import __version__
 from bench.analyze import chain_and_site, check_complete, run_identity
@@ -39,6 +41,7 @@ from reports.calibration_file import read_calibration
 
 CHANNELS = ("gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z")
 DECIMATE_HZ = 10.0  # rate at which the Kalman estimates are stored
+MIN_SAMPLES = 100  # fewest samples a record needs for noise analysis
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,6 +70,8 @@ class NoiseAnalysis:
     kalman: KalmanSummary
     residual_before: np.ndarray
     residual_after: np.ndarray
+    fit_taus_s: np.ndarray  # the octave taus the noise model was fitted at, s
+    fit_adev: np.ndarray  # (k, 6) the Allan deviation there
     path: Path | None = None
     full_tracks: tuple[TrackResult, ...] = ()  # every sample's estimate, only when asked for
 
@@ -89,8 +94,8 @@ def _static_step(run: RunReader, imu: str):
 
 
 def noise_of_imu(path, imu: str, calibration_path=None, keep_tracks: bool = False) -> NoiseAnalysis:
-    """Noise analysis of one IMU, one channel at a time, so that a long record
-    is never held in memory whole (a few copies of one channel at most)."""
+    """Noise analysis of one IMU of a run file, one channel at a time, so that
+    a long record is never held in memory whole (a few copies of one channel at most)."""
     model = read_calibration(calibration_path) if calibration_path is not None else None
     with RunReader(path) as run:
         step = _static_step(run, imu)
@@ -100,7 +105,7 @@ def noise_of_imu(path, imu: str, calibration_path=None, keep_tracks: bool = Fals
         imu_attrs = step.imu_attrs(imu)
         rate_hz = float(imu_attrs["sample_rate_hz"])
         label = f"{int(a['index'])}: {a['name']}"
-        if hi - lo < 100:
+        if hi - lo < MIN_SAMPLES:
             raise RunFileError(f"{path}: step {label} holds only {hi - lo} samples of {imu}; too few for noise analysis")
         ref = None
         if model is not None:
@@ -108,37 +113,115 @@ def noise_of_imu(path, imu: str, calibration_path=None, keep_tracks: bool = Fals
             table = step.table()
             ref = step_reference(chain, site, np.array(imu_attrs["mount"]), np.array(run.group_attrs(f"imus/{imu}")["lever_arm_m"]),
                                  table["time"], table["angle"], table["rate"], window)
-        allans, terms, acf, summaries, tracks, before, after = [], [], [], [], [], [], []
-        for c, name in enumerate(CHANNELS):
-            y = step.imu_column(imu, "gyro" if c < 3 else "accel", lo, hi, c % 3)
-            allans.append(overlapping_adev(y, rate_hz))
-            term = fit_noise_terms(allans[-1])
-            terms.append(term)
-            acf.append(correlation_time_acf(y, rate_hz))
-            if term.gm_sigma <= 0 or term.gm_tau <= 0 or term.noise_density <= 0:
-                raise RunFileError(f"{path}: no Gauss-Markov bias and white noise found in {name} of {imu}: nothing to track")
-            z = _measurement(step, imu, lo, hi, c, model, ref) if model is not None else np.subtract(y, y.mean(), out=y)
-            del y
-            result = track(z, rate_hz, term.gm_sigma, term.gm_tau, term.noise_density)
-            before.append(float(np.sqrt(np.mean(z * z))))
-            z -= result.estimate
-            after.append(float(np.sqrt(np.mean(z * z))))
-            decimate = max(1, int(round(rate_hz / DECIMATE_HZ)))
-            summaries.append((float(result.convergence_s[0]), float(np.sqrt(result.steady_variance[0])),
-                              result.estimate[::decimate].copy(), np.sqrt(result.variance[::decimate])))
-            if keep_tracks:
-                tracks.append(result)
-            del z, result
+
+        def channel(c: int) -> np.ndarray:
+            return step.imu_column(imu, "gyro" if c < 3 else "accel", lo, hi, c % 3)
+
+        def measurement(c: int, y: np.ndarray) -> np.ndarray:
+            return _measurement(step, imu, lo, hi, c, model, ref) if model is not None else np.subtract(y, y.mean(), out=y)
+
+        return analyse_channels(imu, label, rate_hz, hi - lo, channel, measurement, keep_tracks)
+
+
+def analyse_channels(imu: str, label: str, rate_hz: float, n: int, channel, measurement, keep_tracks: bool = False) -> NoiseAnalysis:
+    """The analysis of six channels of ``n`` uniformly spaced samples at
+    ``rate_hz``: ``channel(c)`` gives channel c (SI, a fresh array),
+    ``measurement(c, y)`` what the filter tracks (y minus its mean, or the
+    compensated output minus the reference)."""
+    allans, fits, terms, acf, summaries, tracks, before, after = [], [], [], [], [], [], [], []
+    decimate = max(1, int(round(rate_hz / DECIMATE_HZ)))
+    kept = len(range(0, n, decimate))
+    for c in range(len(CHANNELS)):
+        y = channel(c)
+        fits.append(overlapping_adev(y, rate_hz, taus_s=octave_taus(len(y), rate_hz)))
+        term = fit_noise_terms(fits[-1], rate_hz)
+        shown = overlapping_adev(y, rate_hz)
+        # the bounds from the fitted model's degrees of freedom: exact for a mixture of noises
+        allans.append(with_edf(shown, term.edf(shown.taus_s, shown.n_terms, rate_hz)))
+        terms.append(term)
+        acf.append(correlation_time_acf(y, rate_hz))
+        z = measurement(c, y)
+        del y
+        before.append(float(np.sqrt(np.mean(z * z))))
+        if not term.has_gauss_markov:  # nothing to track: the record is analysed all the same
+            after.append(before[-1])
+            summaries.append((math.nan, math.nan, np.full(kept, np.nan), np.full(kept, np.nan)))
+            continue
+        result = track(z, rate_hz, term["gm_sigma"].value, term["gm_tau"].value, term.noise_density)
+        z -= result.estimate
+        after.append(float(np.sqrt(np.mean(z * z))))
+        summaries.append((float(result.convergence_s[0]), float(np.sqrt(result.steady_variance[0])),
+                          result.estimate[::decimate].copy(), np.sqrt(result.variance[::decimate])))
+        if keep_tracks:
+            tracks.append(result)
+        del z, result
     first = allans[0]
     stack = lambda field: np.column_stack([getattr(x, field) for x in allans])  # noqa: E731
     allan = AllanDeviation(first.taus_s, stack("adev"), stack("low"), stack("high"), stack("edf"), stack("alpha"), first.n_terms)
+    octave = np.column_stack([f.adev for f in fits])
     kalman = KalmanSummary(
         np.array([s[0] for s in summaries]), np.array([s[1] for s in summaries]),
-        np.arange(len(summaries[0][2])) * decimate / rate_hz, np.column_stack([s[2] for s in summaries]),
+        np.arange(kept) * decimate / rate_hz, np.column_stack([s[2] for s in summaries]),
         np.column_stack([s[3] for s in summaries]),
     )
-    return NoiseAnalysis(imu, "", label, rate_hz, (hi - lo) / rate_hz, allan, tuple(terms), np.array(acf), kalman,
-                         np.array(before), np.array(after), full_tracks=tuple(tracks))
+    return NoiseAnalysis(imu, "", label, rate_hz, n / rate_hz, allan, tuple(terms), np.array(acf), kalman,
+                         np.array(before), np.array(after), fits[0].taus_s, octave, full_tracks=tuple(tracks))
+
+
+UNIFORM = 0.01  # largest relative departure of a sample interval from the median one
+
+
+def noise_of_recording(path, dut: str = "recording") -> NoiseAnalysis:
+    """Noise analysis of a recording CSV (docs/csv-import.md; its ``ref_*``
+    columns may be left out): its longest static segment if it has a
+    reference, else the whole recording, which must then be static. The
+    samples must be uniformly spaced: the Allan deviation knows no gaps."""
+    from analysis.segmentation import find_segments
+    from bench.errors import ConfigError
+    from bench.recording import _line_of_row, read_recording
+
+    rec = read_recording(path, reference=False)
+    lo, hi, label = 0, len(rec.time), "the whole recording (no reference columns: taken as static)"
+    if np.all(np.isfinite(rec.ref_rate)):
+        static = [s for s in find_segments(rec.time, rec.ref_rate, rec.ref_force) if s.kind != "dynamic"]
+        if not static:
+            raise ConfigError(rec.path, None, "ref_gyro_*", "the reference shows no static segment to analyse the noise of")
+        best = max(static, key=lambda s: s.stop - s.first)
+        lo, hi, label = best.first, best.stop, f"static segment {best.start:.2f}-{best.end:.2f} s"
+    dt = np.diff(rec.time[lo:hi])
+    median = float(np.median(dt))
+    off = np.flatnonzero(np.abs(dt / median - 1) > UNIFORM)
+    if len(off):
+        row = lo + int(off[0]) + 1
+        raise ConfigError(rec.path, _line_of_row(Path(rec.path), row), "time_s",
+                          f"{float(dt[off[0]]):.6g} s since the previous sample, against a median {median:.6g} s "
+                          f"({len(off)} such interval(s)): the Allan deviation needs uniformly spaced samples; "
+                          "analyse the pieces between the gaps separately")
+    if hi - lo < MIN_SAMPLES:
+        raise ConfigError(rec.path, None, "", f"{label} holds only {hi - lo} samples; too few for noise analysis")
+    columns = np.column_stack([rec.gyro[lo:hi], rec.accel[lo:hi]])
+    del rec
+
+    def channel(c: int) -> np.ndarray:
+        return columns[:, c].copy()
+
+    def measurement(c: int, y: np.ndarray) -> np.ndarray:
+        return np.subtract(y, y.mean(), out=y)
+
+    return analyse_channels("imu", label, 1.0 / median, hi - lo, channel, measurement)
+
+
+def analyze_noise_recording(path, out_dir=None, dut: str = "recording") -> NoiseAnalysis:
+    """``bench noise RECORDING.csv``: write ``OUT/DUT/noise.json`` (OUT
+    defaults to the CSV's path without ``.csv``)."""
+    from bench.names import check_serial
+
+    check_serial(dut, "DUT serial (--dut)")
+    r = noise_of_recording(path, dut)
+    out = Path(out_dir) if out_dir is not None else Path(path).with_suffix("")
+    doc = noise_document(r, dut, f"recording:{Path(path).name}")
+    json_path = write_json_atomic(out / safe_filename(dut) / "noise.json", doc)
+    return NoiseAnalysis(**{**r.__dict__, "serial": dut, "path": json_path})
 
 
 def _measurement(step, imu: str, lo: int, hi: int, c: int, model, ref, block: int = 1 << 20) -> np.ndarray:
@@ -167,28 +250,36 @@ def analyze_noise(path, out_dir=None, calibrations: dict[str, str] | None = None
             "taus_s": r.allan.taus_s, "adev": r.allan.adev, "adev_low": r.allan.low, "adev_high": r.allan.high,
             "edf": r.allan.edf, "alpha": r.allan.alpha, "kalman_time_s": r.kalman.time_s,
             "kalman_estimate": r.kalman.estimate, "kalman_sigma": r.kalman.sigma,
+            "fit_taus_s": r.fit_taus_s, "fit_adev": r.fit_adev,
         })
         results.append(NoiseAnalysis(**{**r.__dict__, "serial": serial, "path": json_path}))
     return results
 
 
-def noise_document(r: NoiseAnalysis, serial: str, run_id: str) -> dict:
-    """Everything of a noise analysis as JSON, SI (``terms``) and the field's units (``summary``)."""
-    from reports.noise_summary import field_units
+def _number(x: float) -> float | None:
+    return None if not math.isfinite(x) else float(x)
 
+
+def noise_document(r: NoiseAnalysis, serial: str, run_id: str) -> dict:
+    """Everything of a noise analysis as JSON, SI (``terms_si``) and the field's
+    units (``summary``); a channel without a Gauss-Markov bias has null Kalman
+    figures."""
+    from reports.noise_summary import field_units, terms_si
+
+    channels = {}
+    for c, name in enumerate(CHANNELS):
+        t = r.terms[c]
+        si = terms_si(t)
+        channels[name] = {
+            "terms_si": si,
+            "fit": {"chi2": t.chi2, "dof": t.dof, "taus_s": list(t.taus_s)},
+            "correlation_time_acf_s": _number(r.acf_tau_s[c]),
+            "kalman_convergence_s": _number(r.kalman.convergence_s[c]),
+            "kalman_steady_sigma_si": _number(r.kalman.steady_sigma[c]),
+            "residual_rms_before_si": float(r.residual_before[c]), "residual_rms_after_si": float(r.residual_after[c]),
+            "summary": field_units(name, si),
+        }
     return {
-        "format": "bench-noise", "version": 1, "dut": serial, "run_id": run_id, "software_version": __version__,
-        "step": r.step, "rate_hz": r.rate_hz, "duration_s": r.duration_s,
-        "channels": {
-            name: {
-                "terms_si": asdict(r.terms[c]), "noise_density_si": r.terms[c].noise_density,
-                "allan_floor_over_0664_si": r.terms[c].allan_floor_over_0664,
-                "correlation_time_acf_s": None if math.isnan(r.acf_tau_s[c]) else float(r.acf_tau_s[c]),
-                "kalman_convergence_s": float(r.kalman.convergence_s[c]),
-                "kalman_steady_sigma_si": float(r.kalman.steady_sigma[c]),
-                "residual_rms_before_si": float(r.residual_before[c]), "residual_rms_after_si": float(r.residual_after[c]),
-                "summary": field_units(name, r.terms[c]),
-            }
-            for c, name in enumerate(CHANNELS)
-        },
+        "format": "bench-noise", "version": 2, "dut": serial, "run_id": run_id, "software_version": __version__,
+        "step": r.step, "rate_hz": r.rate_hz, "duration_s": r.duration_s, "channels": channels,
     }

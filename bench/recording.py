@@ -81,9 +81,11 @@ def _bad_cell(path: Path, names: list[str]) -> ConfigError:
     return ConfigError(name, None, "", "not a table of numbers")
 
 
-def read_recording(path: str | Path) -> Recording:
+def read_recording(path: str | Path, reference: bool = True) -> Recording:
     """Read and check a recording CSV; errors name the file, its 1-based line
-    (the header is line 1) and the column. A UTF-8 byte-order mark is accepted."""
+    (the header is line 1) and the column. A UTF-8 byte-order mark is accepted.
+    With ``reference=False`` the ``ref_*`` columns may be left out (they are
+    then NaN): a noise recording needs none."""
     path = Path(path)
     name = str(path)
     try:
@@ -92,16 +94,17 @@ def read_recording(path: str | Path) -> Recording:
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(name, None, "", f"cannot be read: {exc}") from None
     names = [h.strip() for h in header.strip().split(",")]
-    missing = [c for c in COLUMNS if c not in names]
+    wanted = COLUMNS if reference or any(c in names for c in COLUMNS[7:]) else COLUMNS[:7]
+    missing = [c for c in wanted if c not in names]
     if missing:
-        raise ConfigError(name, 1, "header", f"missing column(s) {', '.join(missing)}; expected {', '.join(COLUMNS)}")
+        raise ConfigError(name, 1, "header", f"missing column(s) {', '.join(missing)}; expected {', '.join(wanted)}")
     dupes = {c for c in names if names.count(c) > 1}
     if dupes:
         raise ConfigError(name, 1, "header", f"column(s) given twice: {', '.join(sorted(dupes))}")
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "input contained no data": said below, with the line
-            data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, usecols=[names.index(c) for c in COLUMNS],
+            data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, usecols=[names.index(c) for c in wanted],
                               encoding="utf-8-sig")
     except UnicodeDecodeError as exc:
         raise ConfigError(name, None, "", f"cannot be read: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
@@ -112,7 +115,7 @@ def read_recording(path: str | Path) -> Recording:
     bad = ~np.isfinite(data)
     if bad.any():
         row, col = map(int, np.argwhere(bad)[0])
-        raise ConfigError(name, _line_of_row(path, row), COLUMNS[col],
+        raise ConfigError(name, _line_of_row(path, row), wanted[col],
                           f"not a finite number (NaN or infinite) in {int(bad.any(axis=1).sum())} row(s)")
     steps = np.diff(data[:, 0])
     if np.any(steps <= 0):
@@ -125,6 +128,8 @@ def read_recording(path: str | Path) -> Recording:
         raise ConfigError(name, None, "time_s", f"the median sample interval is {interval:g} s ({1 / interval:.3g} Hz) over "
                                                 f"{span:g} s: time_s looks like milliseconds (or another unit); "
                                                 f"it must be in seconds, sampled at {1 / MAX_SAMPLE_INTERVAL:g} Hz or faster")
+    if len(wanted) < len(COLUMNS):
+        data = np.column_stack([data, np.full((len(data), 6), np.nan)])
     return Recording(name, data[:, 0], data[:, 1:4] * _D, data[:, 4:7] * _G0, data[:, 7:10] * _D, data[:, 10:13] * _G0)
 
 

@@ -44,13 +44,13 @@ _MEASURED_BY = {
     NOISE: "a long static recording with a noise analysis (such as procedures/static.yaml)",
 }
 _ANALYSE_WITH = {CALIBRATION: "bench analyze RUN.h5", NOISE: "bench noise RUN.h5"}
-_CHANNEL_TERMS = {
-    "noise_density": ("noise_density_si", "random_walk_sigma", math.sqrt(2.0)),
-    "angle_random_walk": ("random_walk", "random_walk_sigma", 1.0),
-    "velocity_random_walk": ("random_walk", "random_walk_sigma", 1.0),
-    "bias_instability": ("bias_instability", "bias_instability_sigma", 1.0),
-    "gauss_markov_sigma": ("gm_sigma", "gm_sigma_sigma", 1.0),
-    "gauss_markov_tau": ("gm_tau", "gm_tau_sigma", 1.0),
+_CHANNEL_TERMS = {  # measurement -> term of a noise document's terms_si
+    "noise_density": "noise_density",
+    "angle_random_walk": "random_walk",
+    "velocity_random_walk": "random_walk",
+    "bias_instability": "bias_instability",
+    "gauss_markov_sigma": "gm_sigma",
+    "gauss_markov_tau": "gm_tau",
 }
 
 
@@ -189,15 +189,20 @@ def _noise_values(doc: dict) -> dict[str, tuple[float | None, float | None, str]
     out: dict[str, tuple] = {}
     for channel, c in doc["channels"].items():
         triad, ax = channel.split("_")
-        terms = c["terms_si"]
-        for name, (field, sigma_field, factor) in _CHANNEL_TERMS.items():
-            value = c[field] if field in c else terms.get(field)
-            sigma = terms.get(sigma_field)
-            if value is None or not math.isfinite(float(value)) or (float(value) <= 0 and not sigma):
-                # a term the fit left at zero (or a tau of no Gauss-Markov term) was not found in the data: no number
-                out[f"{triad}.{name}.{ax}"] = (None, None, "not estimated: the noise analysis found no such term in the data")
+        for name, term in _CHANNEL_TERMS.items():
+            e = c["terms_si"].get(term) if doc.get("version", 1) >= 2 else None
+            if e is None:
+                note = "not measured: the noise analysis was stored by an older version; run bench noise RUN.h5 again"
+            elif e["status"] == "estimated":
+                out[f"{triad}.{name}.{ax}"] = (float(e["value"]), None if e["sigma"] is None else float(e["sigma"]), "")
+                continue
+            elif e["status"] == "not separable":
+                note = f"not measured: the data cannot tell this term apart from {e['partner']}"
             else:
-                out[f"{triad}.{name}.{ax}"] = (float(value), float(sigma) * factor if sigma else None, "")
+                bound = e.get("upper_95")
+                note = "not estimated: the noise analysis found no such term in the data" + (
+                    f" (95 % upper bound {bound:.3g} SI)" if bound is not None else "")
+            out[f"{triad}.{name}.{ax}"] = (None, None, note)
     return out
 
 

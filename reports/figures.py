@@ -100,21 +100,20 @@ def allan(tables: dict, channels: dict, triad: str) -> bytes:
 
 
 def _components(terms: dict, tau: np.ndarray):
-    from analysis.noise_terms import TERMS, _basis  # scipy.optimize comes with it: only for noise plots
+    """The estimated terms' Allan variances at ``tau`` from a noise document's ``terms_si``."""
+    from analysis.noise_terms import POWER_LAWS, gm_avar_shape, power_law_avar  # scipy.optimize comes with it
 
     labels = {"quantization": "quantisation", "random_walk": "white (random walk)", "bias_instability": "flicker",
-              "rate_random_walk": "rate random walk", "rate_ramp": "rate ramp", "gauss_markov": "Gauss-Markov"}
-    values = {"quantization": terms["quantization"], "random_walk": terms["random_walk"],
-              "bias_instability": terms["bias_instability"], "rate_random_walk": terms["rate_random_walk"],
-              "rate_ramp": terms["rate_ramp"], "gauss_markov": terms["gm_sigma"]}
+              "rate_random_walk": "rate random walk", "rate_ramp": "rate ramp"}
     names, comps = [], []
-    for term in TERMS:
-        v = values[term]
-        if v <= 0 or (term == "gauss_markov" and terms["gm_tau"] <= 0):
-            continue
-        column = _basis(tau, terms["gm_tau"] if term == "gauss_markov" else None, (term,))[:, 0]
-        names.append(labels[term])
-        comps.append(v * v * column)
+    for term in POWER_LAWS:
+        e = terms[term]
+        if e["status"] == "estimated":
+            names.append(labels[term])
+            comps.append(e["value"] ** 2 * power_law_avar(term, tau))
+    if terms["gm_sigma"]["status"] == "estimated":
+        names.append("Gauss-Markov")
+        comps.append(terms["gm_sigma"]["value"] ** 2 * gm_avar_shape(tau, terms["gm_tau"]["value"]))
     return names, comps
 
 

@@ -27,6 +27,7 @@ from bench.runstore import RunReader, read_analysis, read_analysis_tables, read_
 from reports import figures
 from reports.acceptance import AcceptanceRecord
 from reports.calibration_file import model_from_document
+from reports.noise_summary import LEGEND as NOISE_LEGEND, cell_text
 
 _DEFAULT_UNITS = {  # group -> display unit when the limits name none
     "accel.bias": "mg", "gyro.bias": "deg/h", "accel.scale_factor": "ppm", "gyro.scale_factor": "ppm",
@@ -141,14 +142,16 @@ def _noise_section(path, imu: str) -> dict:
             cells = []
             for n in names:
                 t = channels[n]["summary"][term]
-                cells.append(_fmt(t["value"]) + (f" ± {t['sigma']:.2g}" if t["sigma"] else ""))
+                cells.append(cell_text(t))
             rows.append({"term": term, "cells": cells, "unit": first["unit"]})
         rows.append({"term": "tau from autocorrelation", "cells": [_fmt(channels[n]["correlation_time_acf_s"]) for n in names], "unit": "s"})
         rows.append({"term": "Kalman convergence", "cells": [_fmt(channels[n]["kalman_convergence_s"]) for n in names], "unit": "s"})
+        rows.append({"term": "fit chi2 / dof", "cells": [f"{channels[n]['fit']['chi2']:.1f} / {channels[n]['fit']['dof']}"
+                                                           for n in names], "unit": ""})
         tables_out.append({"title": title, "channels": names, "rows": rows})
     images = [_image(figures.allan(tables, channels, t), f"{t} Allan deviation") for t in ("gyro", "accel")]
     images += [_image(figures.kalman(tables, t), f"{t} Kalman bias estimate") for t in ("gyro", "accel")]
-    return {"noise": tables_out, "noise_images": images}
+    return {"noise": tables_out, "noise_images": images, "noise_legend": NOISE_LEGEND}
 
 
 def _conditions(path) -> dict:

@@ -7,7 +7,7 @@ import allantools
 import numpy as np
 import pytest
 
-from analysis.allan import averaging_factors, overlapping_adev
+from analysis.allan import edf_overlapping, averaging_factors, overlapping_adev
 
 # shared/ lies beside the checkout (the project's brief; CI lays a copy there too)
 REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "stable32-ocxo"
@@ -73,20 +73,33 @@ def test_confidence_intervals_match_stable32_with_its_noise_types():
     f = np.loadtxt(REFERENCE / "ocxo_frequency.txt", comments="#")
     ref = np.loadtxt(REFERENCE / "oadev_octave.txt", comments="#")
     ours = overlapping_adev(f / 1e7 - 1, 1.0, ref[:, 1], alpha=ref[:, 3].astype(int))
-    # SP 1065's simple EDF against Stable32's Greenhall EDF, plus the ~1e-3 normalisation difference
-    assert np.max(np.abs(ours.low / ref[:, 4] - 1)) < 7e-3
-    assert np.max(np.abs(ours.high / ref[:, 6] - 1)) < 7e-3
-    identified = overlapping_adev(f / 1e7 - 1, 1.0, ref[:, 1])
+    # Greenhall's EDF, as Stable32's (relative bounds: Stable32 normalised by the mean, not 1e7)
+    assert np.max(np.abs(ours.low / ours.adev / (ref[:, 4] / ref[:, 5]) - 1)) < 5e-4
+    assert np.max(np.abs(ours.high / ours.adev / (ref[:, 6] / ref[:, 5]) - 1)) < 5e-4
+    identified = overlapping_adev(f / 1e7 - 1, 1.0, ref[:, 1], alpha_range=(-2, 2))  # an oscillator: phase types too
     assert np.mean(identified.alpha == ref[:, 3]) >= 0.6  # noise identification mostly agrees with Stable32's
 
 
 def test_white_noise_is_identified_and_its_interval_covers_truth():
     rng = np.random.default_rng(5)
     sigma, fs = 0.01, 100.0
-    hits = []
+    hits, wide = [], []
     for _ in range(40):
         r = overlapping_adev(rng.normal(0, sigma, 20_000), fs, np.array([0.01, 0.1, 1.0, 10.0]))
         truth = sigma / np.sqrt(r.taus_s * fs)  # white rate noise: sigma / sqrt(m)
-        hits.append((r.low <= truth) & (truth <= r.high))
+        hits.append((r.low[:3] <= truth[:3]) & (truth[:3] <= r.high[:3]))
+        wide.append(r.low[3] <= truth[3] <= r.high[3])
         assert np.all(r.alpha[:3] == 0)
+        # 20 blocks at 10 s: too few to identify; the rate-data type with the widest bounds, not one carried over
+        assert r.edf[3] == min(edf_overlapping(20_001, 1000, a) for a in (0, -1, -2)) < edf_overlapping(20_001, 1000, 0)
     assert np.mean(hits) == pytest.approx(0.683, abs=0.08)
+    assert np.mean(wide) >= 0.683
+
+
+def test_identified_noise_types_are_those_of_rate_data():
+    """Short-tau white phase noise in rate data would be alpha +2; rate data types stop at 0
+    unless asked for the oscillator types."""
+    x = np.random.default_rng(2).standard_normal(50_001)
+    r = overlapping_adev(np.diff(x), 1.0, np.array([1.0, 2.0, 4.0]))
+    assert np.all(r.alpha == 0)
+    assert np.all(overlapping_adev(np.diff(x), 1.0, np.array([1.0, 2.0, 4.0]), alpha_range=(-2, 2)).alpha == 2)

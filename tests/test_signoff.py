@@ -338,10 +338,19 @@ def test_unfitted_noise_terms_and_estimates_without_uncertainty_are_not_judged()
     from reports.acceptance import _noise_values, _row
     from reports.limits import Limits
 
-    values = _noise_values({"channels": {"gyro_x": {"noise_density_si": 1e-4, "terms_si": {
-        "gm_sigma": 0.0, "gm_sigma_sigma": 0.0, "gm_tau": 0.0, "random_walk": 2e-4, "random_walk_sigma": 1e-6}}}})
+    def entry(status, value=None, sigma=None, upper=None, partner=None):
+        return {"status": status, "value": value, "sigma": sigma, "upper_95": upper, "partner": partner}
+
+    values = _noise_values({"version": 2, "channels": {"gyro_x": {"terms_si": {
+        "noise_density": entry("estimated", 1e-4, 1e-6), "random_walk": entry("estimated", 7e-5, 7e-7),
+        "bias_instability": entry("not separable", upper=3e-6, partner="gauss_markov"),
+        "gm_sigma": entry("not found"), "gm_tau": entry("not found")}}}})
     assert values["gyro.gauss_markov_sigma.x"][0] is None and "found no such term" in values["gyro.gauss_markov_sigma.x"][2]
     assert values["gyro.gauss_markov_tau.x"][0] is None
+    assert values["gyro.noise_density.x"][:2] == (1e-4, 1e-6)
+    assert values["gyro.bias_instability.x"][0] is None and "cannot tell" in values["gyro.bias_instability.x"][2]
+    old = _noise_values({"channels": {"gyro_x": {"terms_si": {"gm_sigma": 1e-4}}}})  # version 1: terms as plain numbers
+    assert old["gyro.gauss_markov_sigma.x"][0] is None and "older version" in old["gyro.gauss_markov_sigma.x"][2]
     guarded = Limits("t", "", "", "", (), GUARDED)
     lim = Limit("gyro.bias.x", "LE", None, 1.0, None, None, 0.0, False, "", 1.0, "here")
     row = _row(lim, (0.5, None, ""), guarded, None, {"calibration"}, {"calibration"})

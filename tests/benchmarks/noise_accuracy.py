@@ -8,8 +8,8 @@ Prints per sensor the median absolute error over seeds of the white-noise
 density (target 5 %), the Gauss-Markov sigma (15 %) and correlation time
 from the Allan fit (25 %) and from the autocorrelation, and of the Kalman
 filter: the fraction of samples inside +-3 sigma of the true bias after
-convergence (target >= 99 %), the RMS tracking error, the convergence time
-(paper: gyroscopes 60 s, accelerometers 1 s).
+convergence (target >= 99 %), the RMS tracking error, the convergence time (the
+paper's 60 s and 1 s are shown, not a target: docs/noise.md).
 
     python tests/benchmarks/noise_accuracy.py [--seeds 10] [--jobs 2]
 """
@@ -31,6 +31,10 @@ sys.path.insert(0, str(ROOT))
 D, G0 = math.pi / 180, 9.80665
 TRUTH = {"sigma": np.array([0.005 * D] * 3 + [0.5e-3 * G0] * 3), "tau": np.array([15.0] * 3 + [1.0] * 3),
          "density": np.array([0.0015 * D] * 3 + [0.00027 * G0] * 3)}
+
+
+def _value(x) -> float:
+    return math.nan if x is None else x  # a term not estimated counts as a miss (nan fails every target)
 
 
 def one_seed(seed: int) -> dict[str, np.ndarray]:
@@ -68,8 +72,9 @@ def one_seed(seed: int) -> dict[str, np.ndarray]:
     variance = np.column_stack([x.variance for x in r.full_tracks])
     err = estimate[settled:] - bias[settled:]
     return {
-        "density": np.array([x.noise_density for x in r.terms]), "sigma": np.array([x.gm_sigma for x in r.terms]),
-        "tau": np.array([x.gm_tau for x in r.terms]), "acf_tau": r.acf_tau_s,
+        "density": np.array([_value(x.noise_density) for x in r.terms]),
+        "sigma": np.array([_value(x.value("gm_sigma")) for x in r.terms]),
+        "tau": np.array([_value(x.value("gm_tau")) for x in r.terms]), "acf_tau": r.acf_tau_s,
         "inside": np.mean(np.abs(err) <= 3 * np.sqrt(variance[settled:]), axis=0),
         "rms": np.sqrt(np.mean(err**2, axis=0)), "convergence": r.kalman.convergence_s,
         "before": r.residual_before, "after": r.residual_after,
@@ -96,8 +101,9 @@ def main() -> int:
               f"{np.median(stack['rms'][:, c]) / TRUTH['sigma'][c]:14.3f} {np.max(stack['convergence'][:, c]):9.3f}s "
               f"{np.median(stack['before'][:, c]):16.4g} {np.median(stack['after'][:, c]):10.4g}")
     ok = (np.all(med["density"] < 0.05) and np.all(med["sigma"] < 0.15) and np.all(med["tau"] < 0.25)
-          and np.all(stack["inside"] >= 0.99) and np.all(stack["convergence"][:, :3] <= 60) and np.all(stack["convergence"][:, 3:] <= 1))
-    print("\n(in 3 sigma: the worst seed; converged: the slowest seed)")
+          and np.all(stack["inside"] >= 0.99))
+    print("\n(in 3 sigma: the worst seed; converged: the slowest seed. The paper's 60 s and 1 s are not a target:"
+          " docs/noise.md, 'The paper's convergence times')")
     print("all targets met" if ok else "targets missed")
     return 0 if ok else 1
 
