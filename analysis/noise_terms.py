@@ -32,8 +32,8 @@ separable*, each with the 95 % upper bound it would have alone; terms not
 found carry a 95 % upper bound. Neither is ever a number with a sigma.
 
 1-sigma: from the GLS covariance ``(J^T V^-1 J)^-1`` (T included through
-the Jacobian), widened by the Birge ratio ``sqrt(chi2/dof)`` when that
-exceeds one (data the model does not fully explain), and carried to the
+the Jacobian), widened by the Birge ratio ``sqrt(chi2/dof)`` when chi2
+lies beyond its 99th percentile (data the model does not explain), and carried to the
 square roots by the delta method. Units SI: rate units rad/s or m/s^2, N in
 rate*sqrt(s), T in s. ``noise_density`` is the one-sided white-noise
 density ``sqrt(2) N`` (see analysis.error_model).
@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, solve_triangular
 from scipy.optimize import minimize_scalar, nnls
+from scipy.stats import chi2 as chi2_dist
 
 from analysis.allan import RATE_TYPES, AllanDeviation, edf_overlapping
 from analysis.allan_covariance import avar_covariance, expected_avar, model_edf
@@ -205,8 +206,8 @@ class NoiseTerms:
         out[many] = model_edf(m[many], n_terms[many], model)
         if (~many).any():
             few = m[~many]
-            slope = np.gradient(np.log(expected_avar(np.concatenate([few * 0.9, few * 1.1]), model)).reshape(2, -1), axis=0)[0]
-            alpha = np.clip(np.round(-1.0 - slope / math.log(1.1 / 0.9)), RATE_TYPES[0], RATE_TYPES[1])
+            slope = np.log(expected_avar(few * 1.1, model) / expected_avar(few * 0.9, model)) / math.log(1.1 / 0.9)
+            alpha = np.clip(np.round(-1.0 - slope), RATE_TYPES[0], RATE_TYPES[1])
             out[~many] = [edf_overlapping(int(n), int(mk), int(a)) for n, mk, a in zip(n_phase[~many], few, alpha)]
         return out
 
@@ -405,7 +406,9 @@ def _report(problem: _Problem, problem_for, fit: _Fit, candidates, tau, dev, n_t
     coef = _coefficients(fit)
     n_par = len(active) + ("gauss_markov" in active)
     dof = max(points - n_par, 1)
-    birge = max(1.0, fit.q / dof)
+    # widen by the Birge ratio only where the model does not explain the data (chi2 beyond its 99th percentile):
+    # with the model's own covariance, chi2 ~ dof when it does, and widening by chance would over-cover
+    birge = fit.q / dof if fit.q > chi2_dist.ppf(0.99, dof) else 1.0
     names, cov = problem.covariance(fit)
     sig = {name: math.sqrt(max(cov[i, i], 0.0) * birge) for i, name in enumerate(names)}
 

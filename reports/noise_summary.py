@@ -59,7 +59,8 @@ def terms_si(terms: NoiseTerms) -> dict[str, dict]:
                                             for k, v in (("value", n.value), ("sigma", n.sigma), ("upper_95", n.upper))}}
     floor = terms.allan_floor_over_0664
     out["allan_floor_over_0664"] = {"status": ESTIMATED if floor is not None else NOT_FOUND, "value": floor,
-                                    "sigma": None, "upper_95": None, "partner": None}
+                                    "sigma": None, "upper_95": None, "partner": None,
+                                    **({} if floor is not None else {"note": "no floor: the deviation only falls"})}
     return out
 
 
@@ -79,6 +80,8 @@ def cell_text(entry: dict) -> str:
     ``not found`` or ``not separable from X (< upper)``."""
     if entry["status"] == ESTIMATED:
         return f"{entry['value']:.4g}" + (f" ± {entry['sigma']:.2g}" if entry["sigma"] else "")
+    if entry.get("note"):
+        return entry["note"].split(":")[0]
     bound = f"< {entry['upper_95']:.2g}" if entry.get("upper_95") is not None else ""
     if entry["status"] == NOT_FOUND:
         return bound or "not found"
