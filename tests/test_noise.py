@@ -266,3 +266,28 @@ def test_bench_noise_refuses_a_recording_with_a_gap(tmp_path):
     assert r.returncode != 0 and "Traceback" not in r.stderr
     assert "gap.csv:3002:" in r.stderr and "uniformly spaced" in r.stderr  # sample 3000: header + 3001 rows before it
     assert not (tmp_path / "gap").exists()
+
+
+def _nan_in_line_6(text: str) -> str:
+    lines = text.splitlines()
+    cells = lines[5].split(",")
+    cells[2] = "nan"
+    lines[5] = ",".join(cells)
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda text: text.replace("accel_z_g", "accel_q_g", 1), "missing column(s) accel_z_g"),
+    (lambda text: text.replace("time_s,", "time_s,ref_gyro_x_dps,", 1), "missing column(s) ref_gyro_y_dps"),
+    (lambda text: "\n".join(text.splitlines()[:60]) + "\n", "too few for noise analysis"),
+    (_nan_in_line_6, "r.csv:6: gyro_y_dps: not a finite number"),
+])
+def test_bench_noise_recording_errors_name_file_and_field(tmp_path, capsys, edit, message):
+    from bench.cli import main
+
+    csv = _write_csv(tmp_path / "r.csv", 100.0, 20.0, 1)
+    csv.write_text(edit(csv.read_text()))
+    assert main(["noise", str(csv)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not (tmp_path / "r").exists()
