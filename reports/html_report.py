@@ -132,6 +132,8 @@ def _noise_section(path, imu: str) -> dict:
     if not attrs:
         return {}
     doc = json.loads(attrs["noise_json"])
+    if doc.get("version", 1) < 2:  # terms as bare numbers, sigmas that did not hold: not shown as results
+        return {"noise_note": "The stored noise analysis was made by an older version; run bench noise RUN.h5 again."}
     tables = read_analysis_tables(path, "noise", imu)
     channels = doc["channels"]
     tables_out = []

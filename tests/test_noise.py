@@ -291,3 +291,19 @@ def test_bench_noise_recording_errors_name_file_and_field(tmp_path, capsys, edit
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
     assert not (tmp_path / "r").exists()
+
+
+def test_a_noise_analysis_of_an_older_version_is_not_shown_as_results(tmp_path):
+    """A version-1 noise document (bare numbers, sigmas that did not hold) in a run's analysis store:
+    the certificate says to analyse again (acceptance calls its terms not measured: test_signoff)."""
+    from bench.cli import main
+    from bench.runstore import write_analysis
+
+    out = tmp_path / "runs"
+    assert main(["run", str(ROOT / "procedures" / "multiposition.yaml"), "--out", str(out), "-q", "--seed", "2"]) == 0
+    (run,) = out.glob("*.h5")
+    old = {"format": "bench-noise", "version": 1, "channels": {"gyro_x": {"terms_si": {"gm_sigma": 1e-4}}}}
+    write_analysis(run, "noise", "imu1", {"noise_json": json.dumps(old), "software_version": "0.2.0"}, {})
+    assert main(["report", str(run)]) == 0
+    html = (run.with_suffix("") / "report.html").read_text()
+    assert "made by an older version" in html
