@@ -286,6 +286,8 @@ class _Problem:
             h = 1e-4 * fit.t_gm
             cols.append(c * (gm_avar_shape(self.tau, fit.t_gm + h) - gm_avar_shape(self.tau, fit.t_gm - h)) / (2 * h))
             names.append("gm_tau")
+        if not cols:
+            return [], np.empty((0, 0))
         j = solve_triangular(self.chol, np.column_stack(cols), lower=True)
         scale = np.linalg.norm(j, axis=0)
         js = j / scale
@@ -298,7 +300,10 @@ class _Problem:
         terms = tuple(t for t, c in zip(fit.terms, fit.coef) if c > 0) + (extra,)
         a = solve_triangular(self.chol, self.basis(terms, fit.t_gm), lower=True)
         scale = np.linalg.norm(a, axis=0)
-        factor = cho_factor((a / scale).T @ (a / scale))
+        try:
+            factor = cho_factor((a / scale).T @ (a / scale))
+        except np.linalg.LinAlgError:  # the term is degenerate with the others at these taus: no bound
+            return None
         coef = cho_solve(factor, (a / scale).T @ self.white_avar) / scale
         sigma = math.sqrt(cho_solve(factor, np.eye(len(terms)))[-1, -1]) / scale[-1]
         return max(float(coef[-1]), 0.0) + UPPER_Z * sigma
@@ -314,6 +319,8 @@ def _upper_bound(problem: _Problem, problem_for, base: _Fit, extra: str) -> floa
         if upper is None or upper <= 0:
             return upper
         widened = problem_for({**_coefficients(base), extra: upper}, base.t_gm).upper_bound(base, extra)
+        if widened is None:
+            return upper
         if widened <= upper * 1.01:
             return max(widened, upper)
         upper = widened
@@ -329,7 +336,7 @@ def _select(problem: _Problem, candidates: tuple[str, ...]) -> _Fit:
     costs least while that cost is below its threshold."""
     current = problem.fit(candidates)
     while True:
-        active = tuple(t for t, c in zip(current.terms, current.coef) if c > 0)
+        active = tuple(t for t, c in zip(current.terms, current.coef) if c > 0 or t == "random_walk")
         if active != current.terms:
             current = problem.fit(active)
             continue

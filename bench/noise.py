@@ -133,6 +133,9 @@ def analyse_channels(imu: str, label: str, rate_hz: float, n: int, channel, meas
     kept = len(range(0, n, decimate))
     for c in range(len(CHANNELS)):
         y = channel(c)
+        if not np.ptp(y) > 0:
+            raise RunFileError(f"{CHANNELS[c]} of {imu} is constant over {label} (a stuck or saturated output): "
+                               "it has no noise to analyse")
         fits.append(overlapping_adev(y, rate_hz, taus_s=octave_taus(len(y), rate_hz)))
         term = fit_noise_terms(fits[-1], rate_hz)
         shown = overlapping_adev(y, rate_hz)
@@ -143,7 +146,7 @@ def analyse_channels(imu: str, label: str, rate_hz: float, n: int, channel, meas
         z = measurement(c, y)
         del y
         before.append(float(np.sqrt(np.mean(z * z))))
-        if not term.has_gauss_markov:  # nothing to track: the record is analysed all the same
+        if not term.has_gauss_markov or term.noise_density is None:  # nothing to track: analysed all the same
             after.append(before[-1])
             summaries.append((math.nan, math.nan, np.full(kept, np.nan), np.full(kept, np.nan)))
             continue

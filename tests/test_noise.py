@@ -307,3 +307,18 @@ def test_a_noise_analysis_of_an_older_version_is_not_shown_as_results(tmp_path):
     assert main(["report", str(run)]) == 0
     html = (run.with_suffix("") / "report.html").read_text()
     assert "made by an older version" in html
+
+
+def test_records_without_noise_are_refused_or_fitted_without_a_crash(tmp_path, capsys):
+    from bench.cli import main
+
+    step = np.r_[np.zeros(100), np.ones(100)]  # no white noise at all: nothing estimated is invented
+    terms = fit_noise_terms(overlapping_adev(step, 100.0, taus_s=octave_taus(200, 100.0)), 100.0)
+    assert all(t.value is None or t.sigma is not None for t in terms.terms)
+    csv = _write_csv(tmp_path / "stuck.csv", 100.0, 20.0, 1)
+    lines = csv.read_text().splitlines()
+    lines[1:] = [",".join(line.split(",")[:4] + ["0.5"] + line.split(",")[5:]) for line in lines[1:]]  # accel_x stuck
+    csv.write_text("\n".join(lines) + "\n")
+    assert main(["noise", str(csv)]) == 2
+    err = capsys.readouterr().err
+    assert "accel_x of imu is constant" in err and "Traceback" not in err
