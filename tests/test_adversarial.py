@@ -928,17 +928,15 @@ def _registers(pdu: bytes, value: Callable[[int], int]) -> bytes:
     return pdu[:5]
 
 
-class FakeModbus:
-    """A Modbus TCP server on 127.0.0.1 (a free port) whose every reply is ``answer(tid, unit, pdu)``:
-    bytes to send, None to say nothing, or "close" to hang up. Ends with the case."""
+class LoopbackServer:
+    """A TCP server on 127.0.0.1 (a free port ``port``) handing each connection to
+    ``_client`` on its own thread until :meth:`close`. Subclasses set their state first."""
 
-    def __init__(self, answer):
-        self.answer = answer
+    def __init__(self):
         self.server = socket.create_server(("127.0.0.1", 0))
         self.server.settimeout(0.05)
         self.port = self.server.getsockname()[1]
         self.stop = threading.Event()
-        self.requests = 0
         threading.Thread(target=self._serve, daemon=True).start()
 
     def _serve(self) -> None:
@@ -949,6 +947,22 @@ class FakeModbus:
                 continue
             threading.Thread(target=self._client, args=(conn,), daemon=True).start()
         self.server.close()
+
+    def _client(self, conn: socket.socket) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        self.stop.set()
+
+
+class FakeModbus(LoopbackServer):
+    """A Modbus TCP server whose every reply is ``answer(tid, unit, pdu)``:
+    bytes to send, None to say nothing, or "close" to hang up. Ends with the case."""
+
+    def __init__(self, answer):
+        self.answer = answer
+        self.requests = 0
+        super().__init__()
 
     def _client(self, conn: socket.socket) -> None:
         conn.settimeout(0.05)
@@ -973,9 +987,6 @@ class FakeModbus:
                         return
                     if reply:
                         conn.sendall(reply)
-
-    def close(self) -> None:
-        self.stop.set()
 
 
 def pty_path(c: Ctx) -> str:
@@ -1040,29 +1051,16 @@ add(
 )
 
 
-class Proxy:
+class Proxy(LoopbackServer):
     """Forwards Modbus TCP between the driver and the virtual bench until ``fault`` is set:
     then it hangs up ("close"), answers every request with exception 4 ("exception") or sends garbage."""
 
     def __init__(self, port: int, fault: str):
         self.target, self.fault = port, fault
         self.broken = threading.Event()
-        self.server = socket.create_server(("127.0.0.1", 0))
-        self.server.settimeout(0.05)
-        self.port = self.server.getsockname()[1]
-        self.stop = threading.Event()
-        threading.Thread(target=self._serve, daemon=True).start()
+        super().__init__()
 
-    def _serve(self) -> None:
-        while not self.stop.is_set():
-            try:
-                conn, _ = self.server.accept()
-            except OSError:
-                continue
-            threading.Thread(target=self._pipe, args=(conn,), daemon=True).start()
-        self.server.close()
-
-    def _pipe(self, conn: socket.socket) -> None:
+    def _client(self, conn: socket.socket) -> None:
         upstream = socket.create_connection(("127.0.0.1", self.target))
         conn.settimeout(0.05)
         with conn, upstream:
@@ -1085,9 +1083,6 @@ class Proxy:
                     conn.sendall(_frame(tid, unit, bytes([request[7] | 0x80, 4])))
                 else:
                     conn.sendall(bytes(range(100, 160)))
-
-    def close(self) -> None:
-        self.stop.set()
 
 
 LONG_HOLD = TINY.replace("record: 0.2 s", "record: 4 s")

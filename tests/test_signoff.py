@@ -125,13 +125,19 @@ def test_records_are_never_replaced_and_chain(one_position, capsys):
     assert f"{len(after)} acceptance record(s)" in shown and newest["record_id"] in shown
 
 
-def test_verify_finds_every_change(one_position, tmp_path, capsys):
+def _reported_copy(one_position, tmp_path):
+    """A copy of the run with one acceptance record: (run file, limits file, record file)."""
     run = tmp_path / one_position.name
     shutil.copy(one_position, run)
     limits = tmp_path / "l.yaml"
     limits.write_text("limits: l\nparameters:\n  accel.bias: {compare: GELE, low: -1000 mg, high: 1000 mg}\n")
     main(["report", str(run), "--limits", str(limits)])
     (record,) = (run.with_suffix("") / "records").glob("*.json")
+    return run, limits, record
+
+
+def test_verify_finds_every_change(one_position, tmp_path, capsys):
+    run, limits, record = _reported_copy(one_position, tmp_path)
     assert main(["verify", str(record)]) == 0 and "verified" in capsys.readouterr().out
     limits.write_text(limits.read_text() + "# edited\n")  # the limits file changed since: noted, not a failure
     assert main(["verify", str(record)]) == 0 and "has changed since" in capsys.readouterr().out
@@ -324,12 +330,7 @@ def test_a_version_1_record_is_kept_when_a_new_one_is_made(one_position, tmp_pat
 def test_a_later_analysis_of_another_kind_does_not_break_a_record(one_position, tmp_path, capsys):
     from bench.runstore import write_analysis
 
-    run = tmp_path / one_position.name
-    shutil.copy(one_position, run)
-    limits = tmp_path / "l.yaml"
-    limits.write_text("limits: l\nparameters:\n  accel.bias: {compare: GELE, low: -1000 mg, high: 1000 mg}\n")
-    main(["report", str(run), "--limits", str(limits)])
-    (record,) = (run.with_suffix("") / "records").glob("*.json")
+    run, _, record = _reported_copy(one_position, tmp_path)
     write_analysis(run, "noise", "imu1", {"noise_json": json.dumps({"channels": {}})}, {})  # e.g. bench noise afterwards
     assert main(["verify", str(record)]) == 0
 
