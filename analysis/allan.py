@@ -136,6 +136,11 @@ def _bounds(adev: float, edf: float, confidence: float = 0.683) -> tuple[float, 
     return adev * float(np.sqrt(edf / lo_q)), adev * float(np.sqrt(edf / hi_q))
 
 
+def select(adev: AllanDeviation, keep: np.ndarray) -> AllanDeviation:
+    """The Allan deviation at the taus ``keep`` (a boolean mask or indices over ``adev.taus_s``)."""
+    return AllanDeviation(*(getattr(adev, f)[keep] for f in AllanDeviation.__dataclass_fields__))
+
+
 def with_edf(adev: AllanDeviation, edf: np.ndarray) -> AllanDeviation:
     """The same Allan deviation with its bounds from other degrees of freedom
     (same shape as ``adev.adev``), e.g. those of a fitted noise model."""

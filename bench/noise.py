@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.allan import AllanDeviation, overlapping_adev, with_edf
+from analysis.allan import AllanDeviation, averaging_factors, overlapping_adev, select, with_edf
 from analysis.error_model import compensate
 from analysis.gauss_markov import TrackResult, track
 from analysis.noise_terms import NoiseTerms, correlation_time_acf, fit_noise_terms, octave_taus
@@ -136,9 +136,14 @@ def analyse_channels(imu: str, label: str, rate_hz: float, n: int, channel, meas
         if not np.ptp(y) > 0:
             raise RunFileError(f"{CHANNELS[c]} of {imu} is constant over {label} (a stuck or saturated output): "
                                "it has no noise to analyse")
-        fits.append(overlapping_adev(y, rate_hz, taus_s=octave_taus(len(y), rate_hz)))
+        # one pass over the record for the shown taus and the fit's octaves together
+        m_shown = averaging_factors(n, rate_hz)
+        m_fit = np.round(octave_taus(n, rate_hz) * rate_hz)
+        both = overlapping_adev(y, rate_hz, taus_s=np.union1d(m_shown, m_fit) / rate_hz)
+        m_both = np.round(both.taus_s * rate_hz)
+        fits.append(select(both, np.isin(m_both, m_fit)))
         term = fit_noise_terms(fits[-1], rate_hz)
-        shown = overlapping_adev(y, rate_hz)
+        shown = select(both, np.isin(m_both, m_shown))
         # the bounds from the fitted model's degrees of freedom: exact for a mixture of noises
         allans.append(with_edf(shown, term.edf(shown.taus_s, shown.n_terms, rate_hz)))
         terms.append(term)
@@ -174,7 +179,7 @@ def analyse_channels(imu: str, label: str, rate_hz: float, n: int, channel, meas
 UNIFORM = 0.01  # largest relative departure of a sample interval from the median one
 
 
-def noise_of_recording(path, dut: str = "recording") -> NoiseAnalysis:
+def noise_of_recording(path) -> NoiseAnalysis:
     """Noise analysis of a recording CSV (docs/csv-import.md; its ``ref_*``
     columns may be left out): its longest static segment if it has a
     reference, else the whole recording, which must then be static. The
@@ -220,7 +225,7 @@ def analyze_noise_recording(path, out_dir=None, dut: str = "recording") -> Noise
     from bench.names import check_serial
 
     check_serial(dut, "DUT serial (--dut)")
-    r = noise_of_recording(path, dut)
+    r = noise_of_recording(path)
     out = Path(out_dir) if out_dir is not None else Path(path).with_suffix("")
     doc = noise_document(r, dut, f"recording:{Path(path).name}")
     json_path = write_json_atomic(out / safe_filename(dut) / "noise.json", doc)

@@ -39,6 +39,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
+from analysis.noise_terms import REPORTED  # noqa: E402
 D, G0 = math.pi / 180, 9.80665
 CHANNELS = ("gyro x", "gyro y", "gyro z", "accel x", "accel y", "accel z")
 PAPER = {"sigma": [0.005 * D] * 3 + [0.5e-3 * G0] * 3, "tau": [15.0] * 3 + [1.0] * 3,
@@ -46,7 +47,6 @@ PAPER = {"sigma": [0.005 * D] * 3 + [0.5e-3 * G0] * 3, "tau": [15.0] * 3 + [1.0]
 K_X = 20 * D / 3600 / 60  # rad/s/sqrt(s)
 B_Y = 10.8 * D / 3600  # rad/s
 SCENARIOS = ("paper", "white", "rrw-x", "flicker-y")
-REPORTED = ("quantization", "random_walk", "bias_instability", "rate_random_walk", "rate_ramp", "gm_sigma", "gm_tau")
 
 
 def truth(scenario: str, c: int) -> dict[str, float]:
