@@ -54,7 +54,7 @@ class TableController:
         self.stalled: set[int] = set()
         self._heartbeat_at = time.monotonic()
         self._t0 = time.monotonic()
-        self.muted = threading.Event()  # set: the server receives requests and answers none
+        self.muted = threading.Event()  # set: requests are lost (a cut link)
         self.requests = 0
 
     @property
@@ -64,8 +64,10 @@ class TableController:
     # -- pymodbus' hook ---------------------------------------------------------------------------
     async def action(self, function_code, start_address, address, count, registers, set_values):
         """Called by pymodbus for every register access, before a write is applied."""
-        while self.muted.is_set():
-            await asyncio.sleep(0.05)
+        if self.muted.is_set():
+            # the link is down: the request is lost, neither applied nor answered. Holding it until the
+            # link returns would apply a closed session's stale command over the next session's
+            raise asyncio.CancelledError
         self.requests += 1
         if function_code == 4:
             values = self.input_registers()

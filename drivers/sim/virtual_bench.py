@@ -269,8 +269,9 @@ class VirtualBench:
         self.controller.stall(axis)
 
     def mute_modbus(self, muted: bool = True) -> None:
-        """The Modbus server receives requests and answers none (its watchdog
-        still runs: the table stops when the heartbeat stops arriving)."""
+        """The Modbus link is cut: requests are lost, neither applied nor
+        answered (the controller's watchdog still runs: the table stops when
+        the heartbeat stops arriving)."""
         (self.controller.muted.set if muted else self.controller.muted.clear)()
 
     def table_at_rest(self) -> bool:
