@@ -20,7 +20,7 @@ import numpy as np
 from analysis.deterministic import DYNAMIC, STATIC, Calibration, Residuals, StepMeans, calibrate, residuals
 from analysis.earth import Site
 from analysis.kinematics import AxisChain
-from analysis.reference import body_inputs, step_reference
+from analysis.reference import StepReference, body_inputs, step_reference
 from bench import __version__
 from bench.errors import RunFileError
 from bench.runstore import RunReader, dut_serials, is_being_written, read_run_info, require_intact, run_folder, write_analysis
@@ -49,7 +49,7 @@ def run_step_means(path) -> dict[str, list[StepMeans]]:
             if not (window[1] > window[0]):
                 continue
             table = step.table()
-            tt, angle, rate = table["time"], table["angle"], table["rate"]
+            tt, rate = table["time"], table["rate"]
             inside = (tt >= window[0]) & (tt <= window[1])
             kind = DYNAMIC if a["kind"] == "rate" else STATIC
             if kind == STATIC and inside.any() and np.abs(rate[inside]).max() > STATIC_RATE:
@@ -59,12 +59,26 @@ def run_step_means(path) -> dict[str, list[StepMeans]]:
                 lo, hi = step.record_rows(name)
                 if hi <= lo:
                     raise RunFileError(f"{path}: step {label} has no {name} sample in its record window")
-                mount = np.array(step.imu_attrs(name)["mount"])
-                ref = step_reference(chain, site, mount, lever[name], tt, angle, rate, window)
+                ref = window_reference(step, name, lo, hi, chain, site, lever[name], window)
                 out[name].append(StepMeans(kind, step.imu_column(name, "gyro", lo, hi).mean(axis=0),
                                            step.imu_column(name, "accel", lo, hi).mean(axis=0), ref.omega, ref.force,
                                            ref.time, label))
     return out
+
+
+def window_reference(step, imu: str, lo: int, hi: int, chain: AxisChain, site: Site, lever: np.ndarray,
+                     window: tuple[float, float]) -> StepReference:
+    """The mean reference inputs over a step's record window (rows lo:hi of
+    ``imu``), body frame, SI: an imported recording's stored reference, or
+    computed from the recorded table states."""
+    if step.has_reference(imu):
+        return StepReference(step.imu_column(imu, "reference_rate", lo, hi).mean(axis=0),
+                             step.imu_column(imu, "reference_force", lo, hi).mean(axis=0), 0.5 * (window[0] + window[1]))
+    if step.table_length() == 0:
+        raise RunFileError(f"step {step.attrs['index']} holds no reference inputs for {imu} (an imported recording "
+                           "without reference columns): its outputs cannot be compared with what it sensed")
+    t = step.table()
+    return step_reference(chain, site, np.array(step.imu_attrs(imu)["mount"]), lever, t["time"], t["angle"], t["rate"], window)
 
 
 def run_truth(path) -> dict[str, dict[str, np.ndarray]]:
@@ -159,15 +173,23 @@ def run_recording(path, imu: str | None = None) -> tuple[str, tuple[np.ndarray, 
         if imu not in names:
             raise RunFileError(f"{path}: no IMU named {imu!r} (IMUs: {', '.join(names)})")
         lever = np.array(run.group_attrs(f"imus/{imu}")["lever_arm_m"], dtype=float)
+        tableless = run.group_attrs("table")["backend"] == "none"
         for step in run.steps():
-            if imu not in step.imus or step.table_length() == 0:
+            if imu not in step.imus:
                 continue
-            table = step.table()
             t = step.imu_column(imu, "time")
-            angle = np.unwrap(table["angle"], axis=0)
-            at = np.column_stack([np.interp(t, table["time"], angle[:, k]) for k in range(angle.shape[1])])
-            rt = np.column_stack([np.interp(t, table["time"], table["rate"][:, k]) for k in range(angle.shape[1])])
-            ref_rate, ref_force = body_inputs(chain, site, np.array(step.imu_attrs(imu)["mount"]), lever, at, rt)
+            if step.has_reference(imu):
+                ref_rate, ref_force = step.imu_column(imu, "reference_rate"), step.imu_column(imu, "reference_force")
+            elif step.table_length() == 0:
+                if not tableless:
+                    continue  # no table state to compute the reference from
+                ref_rate = ref_force = np.full((len(t), 3), np.nan)  # an imported recording without a reference
+            else:
+                table = step.table()
+                angle = np.unwrap(table["angle"], axis=0)
+                at = np.column_stack([np.interp(t, table["time"], angle[:, k]) for k in range(angle.shape[1])])
+                rt = np.column_stack([np.interp(t, table["time"], table["rate"][:, k]) for k in range(angle.shape[1])])
+                ref_rate, ref_force = body_inputs(chain, site, np.array(step.imu_attrs(imu)["mount"]), lever, at, rt)
             for store, value in zip(columns, (t, step.imu_column(imu, "gyro"), step.imu_column(imu, "accel"), ref_rate, ref_force)):
                 store.append(value)
     return imu, tuple(np.concatenate(c) for c in columns)

@@ -1,4 +1,4 @@
-"""The ``bench`` command line: run, plan, analyze, noise, report, export, runs, show, replay, simulate."""
+"""The ``bench`` command line: run, plan, analyze, import, noise, report, export, runs, show, replay, simulate."""
 
 from __future__ import annotations
 
@@ -178,7 +178,17 @@ def cmd_replay(args) -> int:
     from bench.replay import prepare_replay
     from bench.runner import run_plan
 
+    from bench.recording_import import is_imported, replay_import
+    from bench.runstore import require_intact
+
     limits = _load_limits(args.limits)
+    if is_imported(args.run):
+        if args.procedure:
+            raise BenchError(f"{args.run}: an imported recording has no procedure to change; its replay imports its "
+                             "stored samples again")
+        require_intact(args.run, "replayed")
+        path, imported = replay_import(args.run, args.out or str(Path(args.run).parent), __version__)
+        return _after_import(args.run, path, imported, limits, None)
     plan, station = prepare_replay(args.run, args.procedure)
     if not plan.ok:
         raise PlanRefused(list(plan.violations))
@@ -219,13 +229,52 @@ def _after_run(plan, outcome, limits, operator: str | None) -> int:
         print(f"reason: {result.reason}", file=sys.stderr)
         code = EXIT_INTERRUPTED if "Ctrl-C" in result.reason else EXIT_ABORTED
     else:
-        if "calibration" in plan.procedure.analyses:
-            code = max(code, _calibrate_run(outcome.path, None, full_g=False))
-        if "noise" in plan.procedure.analyses:
-            code = max(code, _noise_run(outcome.path, None, {}))
+        code = max(code, _analyses(outcome.path, plan.procedure.analyses))
     if limits is not None or (result.status == "complete" and plan.procedure.analyses):
         code = max(code, _report(outcome.path, limits, operator))
     return code
+
+
+def _analyses(path, names) -> int:
+    """Run the declared analyses of a complete run, in their order of
+    dependence. One the data refuse is reported and the others still run: the
+    report then says which declared analysis left no result."""
+    code = EXIT_OK
+    for name, analyse in (("calibration", lambda: _calibrate_run(path, None, full_g=False)),
+                          ("noise", lambda: _noise_run(path, None, {}))):
+        if name in names:
+            try:
+                code = max(code, analyse())
+            except BenchError as exc:
+                print(f"bench: {path}: cannot analyse the {name}: {exc}", file=sys.stderr)
+                code = max(code, EXIT_ABORTED)
+    return code
+
+
+def cmd_import(args) -> int:
+    from bench.recording_import import ANALYSES, import_recording
+
+    analyses = None
+    if args.analyses is not None:
+        analyses = tuple(a.strip() for a in args.analyses.split(","))
+        unknown = [a for a in analyses if a not in ANALYSES]
+        if unknown or not analyses:
+            raise BenchError(f"--analyses {args.analyses!r}: expected a comma-separated list of {', '.join(ANALYSES)}")
+    limits = _load_limits(args.limits)
+    path, imported = import_recording(args.recording, args.out, args.dut, args.latitude, args.height, args.operator or "",
+                                      analyses, __version__)
+    return _after_import(args.recording, path, imported, limits, args.operator)
+
+
+def _after_import(source, path, imported, limits, operator) -> int:
+    import yaml
+
+    kinds = [s.kind for s in imported.steps]
+    print(f"{source}: {len(imported.time)} samples at {imported.rate_hz:.6g} Hz, {kinds.count('position')} static positions, "
+          f"{kinds.count('rate')} rate plateaus" + (", no reference (one static step)" if "wait" in kinds else ""))
+    print(f"run {imported.run_id}: imported -> {path}")
+    analyses = yaml.safe_load(imported.description)["analyses"]
+    return max(_analyses(path, analyses), _report(path, limits, operator))
 
 
 def _load_limits(path):
@@ -449,10 +498,13 @@ def cmd_show(args) -> int:
     print(f"station    {a['station_name']}  {a['station_path']}  sha256 {str(a['station_sha256'])[:16]}...")
     print(f"operator   {a['operator'] or '-'}")
     print(f"times      created {a['created_utc']}  started {a['started_utc']}  ended {a['ended_utc'] or '-'}")
-    print(f"table      stopped at the end: {a.get('table_stopped', '?')}")
+    if "import_source_sha256" in a:
+        print(f"source     {a['import_source_path']}  sha256 {str(a['import_source_sha256'])[:16]}... (no table: an imported recording)")
+    else:
+        print(f"table      stopped at the end: {a.get('table_stopped', '?')}")
     for name, imu in info.imus.items():
         total = sum(s.samples.get(name, 0) for s in info.steps)
-        print(f"imu        {name}: serial {imu.get('serial', '?')}, {imu.get('backend', '?')}, {imu.get('sample_rate_hz', '?')} Hz, "
+        print(f"imu        {name}: serial {imu.get('serial', '?')}, {imu.get('backend', '?')}, {imu.get('sample_rate_hz', math.nan):.6g} Hz, "
               f"{total} samples")
         link = {k[5:].replace("_", " "): v for k, v in imu.items() if k.startswith("link_")}
         if link:
@@ -635,6 +687,18 @@ def build_parser() -> argparse.ArgumentParser:
     analyze.add_argument("--height", type=float, default=0.0, help="CSV only: site height, m")
     analyze.add_argument("--dut", default="recording", help="CSV only: the DUT serial (default: 'recording')")
     analyze.set_defaults(func=cmd_analyze)
+
+    imp = sub.add_parser("import", help="store a recording CSV as a run file, then analyse and report it (docs/csv-import.md)")
+    imp.add_argument("recording", help="RECORDING.csv (docs/csv-import.md; its ref_* columns may be left out)")
+    imp.add_argument("--out", default="runs", help="folder for the run file (default: ./runs)")
+    imp.add_argument("--dut", default="recording", help="the DUT serial (default: 'recording')")
+    imp.add_argument("--latitude", type=float, help="site latitude, deg (stored; checks the reference's gravity)")
+    imp.add_argument("--height", type=float, default=0.0, help="site height, m")
+    imp.add_argument("--analyses", help="analyses the run declares, comma-separated: calibration, noise "
+                     "(default: calibration with a reference, noise without)")
+    imp.add_argument("--operator", help="operator name stored with the run")
+    imp.add_argument("--limits", help="acceptance limits file: a sealed acceptance record and certificate (docs/acceptance.md)")
+    imp.set_defaults(func=cmd_import)
 
     report = sub.add_parser("report", help="a new acceptance record and certificate of a run (earlier records are kept)")
     report.add_argument("run")

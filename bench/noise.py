@@ -30,9 +30,8 @@ from analysis.allan import AllanDeviation, averaging_factors, overlapping_adev, 
 from analysis.error_model import compensate
 from analysis.gauss_markov import TrackResult, track
 from analysis.noise_terms import NoiseTerms, correlation_time_acf, fit_noise_terms, octave_taus
-from analysis.reference import step_reference
 from bench import __version__
-from bench.analyze import chain_and_site, check_complete, run_identity
+from bench.analyze import chain_and_site, check_complete, run_identity, window_reference
 from bench.errors import RunFileError
 from bench.runstore import RunReader, run_folder, write_analysis
 from bench.files import write_json_atomic
@@ -107,12 +106,15 @@ def noise_of_imu(path, imu: str, calibration_path=None, keep_tracks: bool = Fals
         label = f"{int(a['index'])}: {a['name']}"
         if hi - lo < MIN_SAMPLES:
             raise RunFileError(f"{path}: step {label} holds only {hi - lo} samples of {imu}; too few for noise analysis")
+        lost = np.flatnonzero(np.diff(step.imu_column(imu, "counter", lo, hi)) != 1)
+        if len(lost):
+            at = float(step.imu_column(imu, "time", lo + int(lost[0]), lo + int(lost[0]) + 1)[0])
+            raise RunFileError(f"{path}: step {label}: {imu}'s samples are not consecutive ({len(lost)} gap(s), the first "
+                               f"after {at:.6g} s): the Allan deviation needs uniformly spaced samples")
         ref = None
         if model is not None:
             chain, site = chain_and_site(run)
-            table = step.table()
-            ref = step_reference(chain, site, np.array(imu_attrs["mount"]), np.array(run.group_attrs(f"imus/{imu}")["lever_arm_m"]),
-                                 table["time"], table["angle"], table["rate"], window)
+            ref = window_reference(step, imu, lo, hi, chain, site, np.array(run.group_attrs(f"imus/{imu}")["lever_arm_m"]), window)
 
         def channel(c: int) -> np.ndarray:
             return step.imu_column(imu, "gyro" if c < 3 else "accel", lo, hi, c % 3)

@@ -198,6 +198,10 @@ def analyze_recording(path, out_dir=None, latitude_deg=None, height_m=0.0, full_
 
 
 def write_recording(path: str | Path, time, gyro, accel, ref_rate, ref_force) -> None:
-    """Write a recording CSV from SI arrays (the inverse of :func:`read_recording`)."""
-    data = np.column_stack([time, gyro / _D, accel / _G0, ref_rate / _D, ref_force / _G0])
-    np.savetxt(path, data, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.12g")
+    """Write a recording CSV from SI arrays (the inverse of :func:`read_recording`);
+    a reference that is NaN throughout (none was recorded) is left out."""
+    if np.all(np.isnan(ref_rate)):
+        data, names = np.column_stack([time, gyro / _D, accel / _G0]), COLUMNS[:7]
+    else:
+        data, names = np.column_stack([time, gyro / _D, accel / _G0, ref_rate / _D, ref_force / _G0]), COLUMNS
+    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.12g")

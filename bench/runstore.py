@@ -24,6 +24,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from analysis.earth import earth_rate_enu, normal_gravity
 from bench.errors import RunFileError
 from bench.diskspace import Reserve, available_bytes, megabytes, write_problem
 from bench.files import ensure_folder, fsync_directory, write_bytes_atomic
@@ -32,7 +33,8 @@ from drivers.imu.protocol import ImuSamples
 from drivers.table.protocol import TableStates
 
 FORMAT = "bench-run"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # the newest this software reads; a table run is written as 1, an imported recording as 2
+TABLE_RUN_VERSION = 1
 STATUSES = ("running", "complete", "aborted", "failed")
 LIVE_RETRY_S = 3.0  # how long a reader retries a live run file caught mid-write
 FLUSH_SECONDS = 5.0  # buffered data older than this is written and flushed
@@ -245,7 +247,7 @@ class RunWriter:
             raise
         f = self.file
         f.attrs.update(
-            format=FORMAT, format_version=FORMAT_VERSION, run_id=meta.run_id, status="running", mode=meta.mode,
+            format=FORMAT, format_version=TABLE_RUN_VERSION, run_id=meta.run_id, status="running", mode=meta.mode,
             created_utc=utc_now(), started_utc="", ended_utc="", software_version=meta.software_version,
             procedure_name=plan.procedure.name, procedure_path=plan.procedure.path, procedure_sha256=plan.procedure.sha256,
             station_name=station.name, station_path=station.path, station_sha256=station.sha256, operator=meta.operator,
@@ -445,6 +447,135 @@ class RunWriter:
         self.reserve.release()
 
 
+@dataclass(frozen=True)
+class ImportedStep:
+    """One step of an imported recording: its rows ``[lo, hi)`` of the
+    recording, what it was (``position`` or ``rate`` from the reference's
+    segments, ``wait`` for a recording without one) and its measurement
+    window, s."""
+
+    kind: str
+    name: str
+    tags: tuple[str, ...]
+    source: str  # file:first line-last line
+    lo: int
+    hi: int
+    record: tuple[float, float]
+    command: dict
+
+
+@dataclass(frozen=True)
+class ImportedRecording:
+    """What ``bench import`` stores: one IMU's samples (SI, body frame) with
+    their reference inputs (``None`` when the recording has none), cut into
+    steps, and where they came from."""
+
+    run_id: str
+    mode: str  # import | replay
+    software_version: str
+    operator: str
+    serial: str
+    name: str  # the procedure_name: "import of FILE"
+    description_name: str  # import.yaml
+    description: str  # its text: the import's settings and declared analyses
+    site: tuple[float, float] | None  # (latitude rad, height m), None when not given
+    rate_hz: float
+    time: np.ndarray
+    counter: np.ndarray
+    gyro: np.ndarray
+    accel: np.ndarray
+    ref_rate: np.ndarray | None
+    ref_force: np.ndarray | None
+    steps: tuple[ImportedStep, ...]
+    attrs: dict  # import_source_* and, for a replay, replay_source_*
+
+
+REFERENCE_COLUMNS = {"reference_rate": ((3,), np.float64, "rad/s"), "reference_force": ((3,), np.float64, "m/s^2")}
+
+
+def write_imported_run(path: str | Path, rec: ImportedRecording) -> None:
+    """Write an imported recording as a complete run file (format version 2,
+    docs/run-format.md#imported-recordings): made under a hidden name and
+    renamed once on disk, never over an existing file; a disk without room for
+    it is refused before anything is written."""
+    path = Path(path)
+    ensure_folder(path.parent)
+    if path.exists():
+        raise FileExistsError(f"{path}: a run file is never written over")
+    columns = IMU_COLUMNS | (REFERENCE_COLUMNS if rec.ref_rate is not None else {})
+    need = len(rec.time) * _row_bytes(columns) + (len(rec.steps) + 4) * METADATA_ROOM
+    room, bound = available_bytes(path, keep=0)
+    if room < need:
+        raise RunWriteError(f"disk full: {megabytes(room)} {bound}; the imported run needs {megabytes(need)}")
+    partial = path.with_name(f".{path.name}.partial")
+    now = utc_now()
+    try:
+        with h5py.File(partial, "w") as f:
+            f.attrs.update(
+                format=FORMAT, format_version=2, run_id=rec.run_id, status="complete", mode=rec.mode, created_utc=now,
+                started_utc=now, ended_utc=now, software_version=rec.software_version, procedure_name=rec.name,
+                procedure_path=rec.description_name, procedure_sha256=hashlib.sha256(rec.description.encode()).hexdigest(),
+                station_name="imported recording", station_path="", station_sha256=hashlib.sha256(b"").hexdigest(),
+                operator=rec.operator, seed=-1, abort_reason="", stopped_by="", steps_planned=len(rec.steps),
+                steps_completed=len(rec.steps), estimated_duration_s=float(rec.time[-1] - rec.time[0]),
+                dut_serials=json.dumps({"imu": rec.serial}), **rec.attrs,
+            )
+            src = f.create_group("source")
+            src.create_dataset("procedure", data=rec.description, dtype=_STR)
+            src.create_dataset("station", data="", dtype=_STR)
+            ds = src.create_group("procedure_files").create_dataset("000", data=rec.description, dtype=_STR)
+            ds.attrs.update(path=rec.description_name, relative_path=rec.description_name,
+                            sha256=hashlib.sha256(rec.description.encode()).hexdigest())
+            f.create_dataset("plan", data=json.dumps([
+                {"index": i, "name": s.name, "tags": list(s.tags), "source": s.source,
+                 "estimated_start_s": float(rec.time[s.lo]), "estimated_duration_s": float(rec.time[s.hi - 1] - rec.time[s.lo]),
+                 **s.command} for i, s in enumerate(rec.steps)]), dtype=_STR)
+            site = f.create_group("site")
+            if rec.site is None:
+                site.attrs.update(known=False, latitude_rad=math.nan, height_m=math.nan, heading_rad=0.0,
+                                  gravity_m_s2=math.nan, earth_rate_enu_rad_s=np.full(3, math.nan))
+            else:
+                lat, height = rec.site
+                site.attrs.update(known=True, latitude_rad=lat, height_m=height, heading_rad=0.0,
+                                  gravity_m_s2=normal_gravity(lat, height),
+                                  earth_rate_enu_rad_s=earth_rate_enu(lat))
+            f.create_group("table").attrs.update(
+                backend="none", model="", axis_names=[], axis_vectors=np.zeros((0, 3)), ranges_rad="[]", rate_limits_rad_s=[],
+                acceleration_limits_rad_s2=[], state_rate_hz=0.0)
+            f.create_group("imus").create_group("imu").attrs.update(
+                serial=rec.serial, backend="recording", model="", sample_rate_hz=rec.rate_hz, mount=np.eye(3), lever_arm_m=np.zeros(3))
+            steps = f.create_group("steps")
+            for i, s in enumerate(rec.steps):
+                rows = slice(s.lo, s.hi)
+                g = steps.create_group(f"{i:04d}")
+                g.attrs.update(
+                    index=i, kind=s.kind, name=s.name, tags=json.dumps(list(s.tags)), source=s.source,
+                    command=json.dumps(s.command), status="complete", t_start=float(rec.time[s.lo]),
+                    t_end=float(rec.time[s.hi - 1]), settled_at=s.record[0], record_start=s.record[0], record_end=s.record[1], estimated_duration=float(rec.time[s.hi - 1] - rec.time[s.lo]))
+                table = g.create_group("table")
+                for name, (shape, dtype, unit) in _table_columns(0).items():
+                    table.create_dataset(name, shape=(0, *shape), dtype=dtype).attrs["unit"] = unit
+                table.attrs["n_samples"] = 0
+                ig = g.create_group("imu").create_group("imu")
+                values = {"time": rec.time[rows], "counter": rec.counter[rows], "gyro": rec.gyro[rows],
+                          "accel": rec.accel[rows], "temperature": np.full(s.hi - s.lo, np.nan, np.float32),
+                          "status": np.zeros(s.hi - s.lo, np.uint16)}
+                if rec.ref_rate is not None:
+                    values |= {"reference_rate": rec.ref_rate[rows], "reference_force": rec.ref_force[rows]}
+                for name, (shape, dtype, unit) in columns.items():
+                    ig.create_dataset(name, data=np.asarray(values[name], dtype=dtype)).attrs["unit"] = unit
+                ig.attrs.update(sample_rate_hz=rec.rate_hz, mount=np.eye(3), n_samples=s.hi - s.lo)
+            f.flush()
+            os.fsync(f.id.get_vfd_handle())
+        os.rename(partial, path)
+    except BaseException as exc:
+        partial.unlink(missing_ok=True)
+        if isinstance(exc, (OSError, RuntimeError)):
+            raise RunWriteError(write_problem(path, exc)) from None
+        raise
+    fsync_directory(path.parent)
+
+
 def _link_counters(group: h5py.Group) -> dict[str, int]:
     return {k[len("link_"):]: int(v) for k, v in group.attrs.items() if k.startswith("link_")}
 
@@ -515,6 +646,8 @@ _SITE = (("latitude_rad", -math.pi / 2, math.pi / 2), ("height_m", -1e3, 1e5), (
 
 
 def _check_site(attrs: dict, path: Path) -> None:
+    if _plain(attrs.get("known", True)) is False:  # an imported recording without --latitude
+        return
     for name, low, high in _SITE:
         try:
             value = float(attrs[name])
@@ -871,6 +1004,10 @@ class StepView:
 
     def table_length(self) -> int:
         return int(self._g["table/time"].shape[0])
+
+    def has_reference(self, imu: str) -> bool:
+        """The step stores the reference inputs at every sample (an imported recording)."""
+        return "reference_rate" in self._g["imu"][imu]
 
     def imu_attrs(self, imu: str) -> dict:
         return {k: _plain(v) for k, v in self._g["imu"][imu].attrs.items()}

@@ -178,8 +178,9 @@ def _conditions(path) -> dict:
             imus[imu]["temperature_degC"] = total / n
     equipment, ambient = _station_extras(read_sources(path).station_text, started)
     return {
-        "site": {"latitude_deg": math.degrees(float(site["latitude_rad"])), "height_m": float(site["height_m"]),
-                 "gravity_m_s2": float(site["gravity_m_s2"])},
+        "site": None if site.get("known", True) is False else {  # an imported recording's site may not be given
+            "latitude_deg": math.degrees(float(site["latitude_rad"])), "height_m": float(site["height_m"]),
+            "gravity_m_s2": float(site["gravity_m_s2"])},
         "table_model": table_model, "imus": imus, "equipment": equipment, "ambient": ambient,
     }
 

@@ -164,7 +164,7 @@ def _bad_run_files(folder: Path, good: Path) -> dict[str, tuple[Path, str]]:
         "bad status": (broken("status", lambda f: f.attrs.__setitem__("status", "great")), "status is 'great', expected one of"),
         "truncated": (truncated, "not a readable HDF5 file"),
         "not hdf5": (text, "not a readable HDF5 file"),
-        "newer format": (newer, "format version 99 is newer than this software reads (1); upgrade bench"),
+        "newer format": (newer, "format version 99 is newer than this software reads (2); upgrade bench"),
         "not a run file": (other, "not a bench run file (format attribute is 'someone-elses'"),
         "missing": (folder / "nowhere.h5", "no such file"),
     }

@@ -13,7 +13,7 @@ from bench.operator import AutoOperator
 from bench.plan import compile_plan
 from bench.procedure import load_procedure
 from bench.runner import run_plan
-from bench.runstore import FORMAT_VERSION, open_run, read_run_info
+from bench.runstore import FORMAT_VERSION, TABLE_RUN_VERSION, open_run, read_run_info
 from bench.station import load_station
 
 PROC = "procedure: tiny\nsteps:\n  - position: {attitude: {up: +z}, record: 1 s}\n  - wait: 0.5 s\n"
@@ -31,7 +31,7 @@ def test_root_attributes_follow_the_contract(run_file):
     path, proc = run_file
     with h5py.File(path) as f:
         a = f.attrs
-        assert a["format"] == "bench-run" and a["format_version"] == FORMAT_VERSION
+        assert a["format"] == "bench-run" and a["format_version"] == TABLE_RUN_VERSION
         assert a["status"] == "complete" and a["mode"] == "sim" and a["operator"] == "ada" and a["seed"] == 9
         assert a["run_id"] in str(path)
         times = [datetime.fromisoformat(a[key].replace("Z", "+00:00")) for key in ("created_utc", "started_utc", "ended_utc")]
