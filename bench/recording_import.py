@@ -132,9 +132,8 @@ def replay_import(path, out_dir, software_version: str) -> tuple[Path, ImportedR
         source_attrs = run.attrs
         for step in run.steps():
             for k, parts in columns.items():
-                if k.startswith("reference") and not settings.get("reference"):
-                    continue
-                parts.append(step.imu_column("imu", k))
+                if not k.startswith("reference") or step.has_reference("imu"):
+                    parts.append(step.imu_column("imu", k))
     data = {k: np.concatenate(v) if v else None for k, v in columns.items()}
     nan = np.full_like(data["gyro"], np.nan)
     rec = Recording(str(path), data["time"], data["gyro"], data["accel"],

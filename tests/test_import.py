@@ -163,3 +163,14 @@ def test_a_table_run_is_still_format_version_1(recording):
     with h5py.File(run) as f:
         assert f.attrs["format_version"] == 1
     assert math.isfinite(read_run_info(run).steps[0].t_start)
+
+
+@pytest.mark.parametrize("checked", [True, False], ids=["checked for room", "hdf5 meets the limit"])
+def test_an_import_that_does_not_fit_is_refused_and_leaves_nothing(tmp_path, checked):
+    from tests.test_disk_full import bench
+
+    csv = _static_csv(tmp_path / "s.csv")  # about 4.3 MB as a run file
+    r = bench("import", str(csv), "--out", str(tmp_path / "runs"), limit=1_000_000, checked=checked)
+    assert r.returncode == 2 and "bench: " in r.stderr
+    assert ("disk full" if checked else "File too large") in r.stderr
+    assert not list((tmp_path / "runs").iterdir())  # neither a run file nor a stray partial one
