@@ -175,10 +175,9 @@ def _resume(args) -> int:
 def cmd_replay(args) -> int:
     from bench.operator import AutoOperator
     from bench.progress import Progress
+    from bench.recording_import import is_imported, replay_import
     from bench.replay import prepare_replay
     from bench.runner import run_plan
-
-    from bench.recording_import import is_imported, replay_import
     from bench.runstore import require_intact
 
     limits = _load_limits(args.limits)
@@ -262,7 +261,7 @@ def cmd_import(args) -> int:
             raise BenchError(f"--analyses {args.analyses!r}: expected a comma-separated list of {', '.join(ANALYSES)}")
     limits = _load_limits(args.limits)
     path, imported = import_recording(args.recording, args.out, args.dut, args.latitude, args.height, args.operator or "",
-                                      analyses, __version__)
+                                      analyses, __version__, report=lambda text: print(text, file=sys.stderr))
     return _after_import(args.recording, path, imported, limits, args.operator)
 
 

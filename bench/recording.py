@@ -144,6 +144,20 @@ def check_site(where: str, latitude_deg: float | None, height_m: float) -> None:
                                                    f"{HEIGHT_RANGE[0]:g} to {HEIGHT_RANGE[1]:g} m")
 
 
+def gravity_warning(path, static: list[tuple[float, np.ndarray]], latitude_deg: float | None, height_m: float) -> str | None:
+    """A warning when a static position's mean reference specific force
+    (``static``: (time s, force m/s^2) pairs) is off local gravity by more
+    than 0.1 %; None without a latitude or when every position agrees."""
+    if latitude_deg is None:
+        return None
+    g = normal_gravity(math.radians(latitude_deg), height_m)
+    for t, force in static:
+        if abs(np.linalg.norm(force) - g) > 1e-3 * g:
+            return (f"warning: {path}: at {t:.1f} s the reference specific force is {np.linalg.norm(force):.5f} m/s^2, "
+                    f"local gravity is {g:.5f} m/s^2: is the reference in standard g rather than local gravity?")
+    return None
+
+
 def step_means(rec: Recording, segments: list[Segment]) -> list[StepMeans]:
     out = []
     for i, s in enumerate(segments):
@@ -183,13 +197,9 @@ def analyze_recording(path, out_dir=None, latitude_deg=None, height_m=0.0, full_
     segments = find_segments(rec.time, rec.ref_rate, rec.ref_force)
     report(describe_segments(segments))
     steps = step_means(rec, segments)
-    if latitude_deg is not None:
-        g = normal_gravity(math.radians(latitude_deg), height_m)
-        for s in steps:
-            if s.kind != DYNAMIC and abs(np.linalg.norm(s.force_ref) - g) > 1e-3 * g:
-                report(f"warning: {path}: at {s.time:.1f} s the reference specific force is {np.linalg.norm(s.force_ref):.5f} "
-                       f"m/s^2, local gravity is {g:.5f} m/s^2: is the reference in standard g rather than local gravity?")
-                break
+    warning = gravity_warning(path, [(s.time, s.force_ref) for s in steps if s.kind != DYNAMIC], latitude_deg, height_m)
+    if warning:
+        report(warning)
     cal = calibrate(steps, full_g=full_g)
     out = Path(out_dir) if out_dir is not None else Path(path).with_suffix("")
     doc = calibration_document(cal, dut, f"recording:{Path(path).name}", __version__)

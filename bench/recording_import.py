@@ -24,7 +24,7 @@ from analysis.deterministic import DYNAMIC
 from analysis.segmentation import find_segments
 from bench.errors import ConfigError, RunFileError
 from bench.names import check_serial
-from bench.recording import Recording, _axis_name, check_site, read_recording
+from bench.recording import Recording, _axis_name, check_site, gravity_warning, read_recording
 from bench.runstore import (ImportedRecording, ImportedStep, RunReader, file_sha256, new_run_id, read_sources,
                             write_imported_run)
 
@@ -84,13 +84,13 @@ def _recording(rec: Recording, run_id: str, mode: str, version: str, operator: s
 
 
 def import_recording(path, out_dir="runs", dut: str = "recording", latitude_deg: float | None = None, height_m: float = 0.0,
-                     operator: str = "", analyses: tuple[str, ...] | None = None,
-                     software_version: str = "") -> tuple[Path, ImportedRecording]:
+                     operator: str = "", analyses: tuple[str, ...] | None = None, software_version: str = "",
+                     report=print) -> tuple[Path, ImportedRecording]:
     """Write the recording CSV at ``path`` as ``OUT/RUN_ID.h5``; returns its
     path and what it holds. ``analyses`` are those the run declares (its
     acceptance expects them): by default ``calibration`` for a recording with
     a reference, ``noise`` for one without. Everything given is checked
-    before the file is read."""
+    before the file is read; ``report`` receives a warning about the reference."""
     check_serial(dut, "DUT serial (--dut)")
     check_site(str(path), latitude_deg, height_m)
     rec = read_recording(path, reference=False)
@@ -107,6 +107,10 @@ def import_recording(path, out_dir="runs", dut: str = "recording", latitude_deg:
     imported = _recording(rec, run_id, "import", software_version, operator, settings, tuple(analyses), attrs)
     out = Path(out_dir) / f"{run_id}.h5"
     write_imported_run(out, imported)
+    static = [(0.5 * sum(s.record), np.array(s.command["reference_force_m_s2"])) for s in imported.steps if s.kind == "position"]
+    warning = gravity_warning(path, static, latitude_deg, height_m)
+    if warning:
+        report(warning)
     return out, imported
 
 

@@ -174,3 +174,10 @@ def test_an_import_that_does_not_fit_is_refused_and_leaves_nothing(tmp_path, che
     assert r.returncode == 2 and "bench: " in r.stderr
     assert ("disk full" if checked else "File too large") in r.stderr
     assert not list((tmp_path / "runs").iterdir())  # neither a run file nor a stray partial one
+
+
+def test_a_reference_off_local_gravity_is_reported(recording, tmp_path, capsys):
+    # the simulated station stands well north of the equator, where gravity is 0.2 % smaller
+    assert main(["import", str(recording), "--out", str(tmp_path), "--latitude", "0"]) == 0
+    err = capsys.readouterr().err
+    assert "the reference specific force is 9.79" in err and "local gravity is 9.78033 m/s^2" in err
