@@ -59,7 +59,10 @@ def run_step_means(path) -> dict[str, list[StepMeans]]:
                 lo, hi = step.record_rows(name)
                 if hi <= lo:
                     raise RunFileError(f"{path}: step {label} has no {name} sample in its record window")
-                ref = window_reference(step, name, lo, hi, chain, site, lever[name], window)
+                try:
+                    ref = window_reference(step, name, lo, hi, chain, site, lever[name], window)
+                except RunFileError as exc:
+                    raise RunFileError(f"{path}: {exc}") from None
                 out[name].append(StepMeans(kind, step.imu_column(name, "gyro", lo, hi).mean(axis=0),
                                            step.imu_column(name, "accel", lo, hi).mean(axis=0), ref.omega, ref.force,
                                            ref.time, label))

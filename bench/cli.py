@@ -187,7 +187,7 @@ def cmd_replay(args) -> int:
                              "stored samples again")
         require_intact(args.run, "replayed")
         path, imported = replay_import(args.run, args.out or str(Path(args.run).parent), __version__)
-        return _after_import(args.run, path, imported, limits, None)
+        return _after_import(args.run, path, imported, limits, None, "replayed")
     plan, station = prepare_replay(args.run, args.procedure)
     if not plan.ok:
         raise PlanRefused(list(plan.violations))
@@ -262,16 +262,16 @@ def cmd_import(args) -> int:
     limits = _load_limits(args.limits)
     path, imported = import_recording(args.recording, args.out, args.dut, args.latitude, args.height, args.operator or "",
                                       analyses, __version__, report=lambda text: print(text, file=sys.stderr))
-    return _after_import(args.recording, path, imported, limits, args.operator)
+    return _after_import(args.recording, path, imported, limits, args.operator, "imported")
 
 
-def _after_import(source, path, imported, limits, operator) -> int:
+def _after_import(source, path, imported, limits, operator, done: str) -> int:
     import yaml
 
     kinds = [s.kind for s in imported.steps]
     print(f"{source}: {len(imported.time)} samples at {imported.rate_hz:.6g} Hz, {kinds.count('position')} static positions, "
           f"{kinds.count('rate')} rate plateaus" + (", no reference (one static step)" if "wait" in kinds else ""))
-    print(f"run {imported.run_id}: imported -> {path}")
+    print(f"run {imported.run_id}: {done} -> {path}")
     analyses = yaml.safe_load(imported.description)["analyses"]
     return max(_analyses(path, analyses), _report(path, limits, operator))
 

@@ -41,6 +41,7 @@ from reports.calibration_file import read_calibration
 CHANNELS = ("gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z")
 DECIMATE_HZ = 10.0  # rate at which the Kalman estimates are stored
 MIN_SAMPLES = 100  # fewest samples a record needs for noise analysis
+UNIFORM = 0.01  # largest relative departure of a sample interval from the nominal or median one
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,10 +82,10 @@ def _static_step(run: RunReader, imu: str):
         a = step.attrs
         if a["status"] != "complete" or a["kind"] not in ("position", "wait") or imu not in step.imus:
             continue
-        length = float(a["record_end"]) - float(a["record_start"])
-        if not length > 0:
+        if not float(a["record_end"]) > float(a["record_start"]):
             continue
-        score = ("noise" in json.loads(a["tags"]), length)
+        lo, hi = step.record_rows(imu)
+        score = ("noise" in json.loads(a["tags"]), hi - lo)  # the first of equally long ones, as for a recording CSV
         if best is None or score > best[0]:
             best = (score, step)
     if best is None:
@@ -106,11 +107,14 @@ def noise_of_imu(path, imu: str, calibration_path=None, keep_tracks: bool = Fals
         label = f"{int(a['index'])}: {a['name']}"
         if hi - lo < MIN_SAMPLES:
             raise RunFileError(f"{path}: step {label} holds only {hi - lo} samples of {imu}; too few for noise analysis")
-        lost = np.flatnonzero(np.diff(step.imu_column(imu, "counter", lo, hi)) != 1)
-        if len(lost):
-            at = float(step.imu_column(imu, "time", lo + int(lost[0]), lo + int(lost[0]) + 1)[0])
-            raise RunFileError(f"{path}: step {label}: {imu}'s samples are not consecutive ({len(lost)} gap(s), the first "
-                               f"after {at:.6g} s): the Allan deviation needs uniformly spaced samples")
+        t = step.imu_column(imu, "time", lo, hi)
+        off = np.flatnonzero(np.abs(np.diff(t) * rate_hz - 1) > UNIFORM)  # a lost sample, or irregular times
+        if len(off):
+            k = int(off[0])
+            raise RunFileError(f"{path}: step {label}: {imu}'s samples are not uniformly spaced ({len(off)} interval(s) "
+                               f"off 1/{rate_hz:.6g} Hz by more than {UNIFORM:.0%}, the first after {float(t[k]):.6g} s, "
+                               f"{float(t[k + 1] - t[k]):.6g} s long): the Allan deviation needs uniformly spaced samples")
+        del t
         ref = None
         if model is not None:
             chain, site = chain_and_site(run)
@@ -178,8 +182,6 @@ def analyse_channels(imu: str, label: str, rate_hz: float, n: int, channel, meas
                          np.array(before), np.array(after), fits[0].taus_s, octave, full_tracks=tuple(tracks))
 
 
-UNIFORM = 0.01  # largest relative departure of a sample interval from the median one
-
 
 def noise_of_recording(path) -> NoiseAnalysis:
     """Noise analysis of a recording CSV (docs/csv-import.md; its ``ref_*``
@@ -188,7 +190,7 @@ def noise_of_recording(path) -> NoiseAnalysis:
     samples must be uniformly spaced: the Allan deviation knows no gaps."""
     from analysis.segmentation import find_segments
     from bench.errors import ConfigError
-    from bench.recording import _line_of_row, read_recording
+    from bench.recording import _line_of_row, read_recording, sample_rate
 
     rec = read_recording(path, reference=False)
     lo, hi, label = 0, len(rec.time), "the whole recording (no reference columns: taken as static)"
@@ -210,6 +212,7 @@ def noise_of_recording(path) -> NoiseAnalysis:
     if hi - lo < MIN_SAMPLES:
         raise ConfigError(rec.path, None, "", f"{label} holds only {hi - lo} samples; too few for noise analysis")
     columns = np.column_stack([rec.gyro[lo:hi], rec.accel[lo:hi]])
+    rate_hz = sample_rate(rec.time)
     del rec
 
     def channel(c: int) -> np.ndarray:
@@ -218,7 +221,7 @@ def noise_of_recording(path) -> NoiseAnalysis:
     def measurement(c: int, y: np.ndarray) -> np.ndarray:
         return np.subtract(y, y.mean(), out=y)
 
-    return analyse_channels("imu", label, 1.0 / median, hi - lo, channel, measurement)
+    return analyse_channels("imu", label, rate_hz, hi - lo, channel, measurement)
 
 
 def analyze_noise_recording(path, out_dir=None, dut: str = "recording") -> NoiseAnalysis:

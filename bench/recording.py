@@ -65,14 +65,14 @@ def _line_of_row(path: Path, row: int) -> int:
     return row + 2
 
 
-def _bad_cell(path: Path, names: list[str]) -> ConfigError:
+def _bad_cell(path: Path, names: list[str], wanted: tuple[str, ...]) -> ConfigError:
     """The first cell that is not a number, or row with too few cells, named by file line and column."""
     name = str(path)
     for number, text in _data_lines(path):
         cells = text.split(",")
         if len(cells) < len(names):
             return ConfigError(name, number, "", f"{len(cells)} cell(s), expected {len(names)} as in the header")
-        for column in COLUMNS:
+        for column in wanted:
             cell = cells[names.index(column)].strip()
             try:
                 float(cell)
@@ -88,6 +88,9 @@ def read_recording(path: str | Path, reference: bool = True) -> Recording:
     then NaN): a noise recording needs none."""
     path = Path(path)
     name = str(path)
+    if path.exists() and not path.is_file():
+        # a pipe or a device would be read twice (header, then data) and hashed empty
+        raise ConfigError(name, None, "", "not a regular file (a folder, a pipe or a device); give a CSV file")
     try:
         with open(path, encoding="utf-8-sig") as f:
             header = f.readline()
@@ -109,7 +112,7 @@ def read_recording(path: str | Path, reference: bool = True) -> Recording:
     except UnicodeDecodeError as exc:
         raise ConfigError(name, None, "", f"cannot be read: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     except ValueError:
-        raise _bad_cell(path, names) from None
+        raise _bad_cell(path, names, wanted) from None
     if len(data) < 2:
         raise ConfigError(name, 2, "", "the recording holds fewer than two rows")
     bad = ~np.isfinite(data)
@@ -133,6 +136,15 @@ def read_recording(path: str | Path, reference: bool = True) -> Recording:
     return Recording(name, data[:, 0], data[:, 1:4] * _D, data[:, 4:7] * _G0, data[:, 7:10] * _D, data[:, 10:13] * _G0)
 
 
+def sample_rate(time: np.ndarray) -> float:
+    """Samples per second of a recording's times: from the median interval,
+    refined over the whole span by the number of intervals it holds (robust
+    to gaps, and to times written with few digits, such as Unix epochs)."""
+    dt = np.diff(time)
+    intervals = np.rint(dt / float(np.median(dt)))  # each one alone: 1, or more across a gap
+    return float(intervals.sum()) / float(time[-1] - time[0])
+
+
 def check_site(where: str, latitude_deg: float | None, height_m: float) -> None:
     """Refuse a site that is not on Earth: latitude finite within +-90 deg,
     height finite within :data:`HEIGHT_RANGE`."""
@@ -152,9 +164,12 @@ def gravity_warning(path, static: list[tuple[float, np.ndarray]], latitude_deg: 
         return None
     g = normal_gravity(math.radians(latitude_deg), height_m)
     for t, force in static:
-        if abs(np.linalg.norm(force) - g) > 1e-3 * g:
-            return (f"warning: {path}: at {t:.1f} s the reference specific force is {np.linalg.norm(force):.5f} m/s^2, "
-                    f"local gravity is {g:.5f} m/s^2: is the reference in standard g rather than local gravity?")
+        f = float(np.linalg.norm(force))
+        if abs(f - g) > 1e-3 * g:
+            hint = ("in standard g rather than local gravity" if abs(f - g) < 0.01 * g else
+                    "in g, as the ref_accel_*_g columns must be (not m/s^2 or another unit)")
+            return (f"warning: {path}: at {t:.1f} s the reference specific force is {f:.5f} m/s^2, "
+                    f"local gravity is {g:.5f} m/s^2: is the reference {hint}?")
     return None
 
 

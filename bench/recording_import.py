@@ -15,6 +15,7 @@ that a replay re-imports the stored samples with the same settings.
 from __future__ import annotations
 
 import math
+import unicodedata
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +25,7 @@ from analysis.deterministic import DYNAMIC
 from analysis.segmentation import find_segments
 from bench.errors import ConfigError, RunFileError
 from bench.names import check_serial
-from bench.recording import Recording, _axis_name, check_site, gravity_warning, read_recording
+from bench.recording import Recording, _axis_name, check_site, gravity_warning, read_recording, sample_rate
 from bench.runstore import (ImportedRecording, ImportedStep, RunReader, file_sha256, new_run_id, read_sources,
                             write_imported_run)
 
@@ -35,9 +36,10 @@ _D = math.pi / 180.0
 
 def _counter(time: np.ndarray, rate_hz: float) -> np.ndarray:
     """A sample counter from the times: consecutive for uniformly spaced
-    samples, jumping over a gap (what a lost sample looks like in a run file)."""
-    counter = np.rint((time - time[0]) * rate_hz).astype(np.int64)
-    return np.maximum(counter, np.arange(len(time)))  # strictly increasing even where the times jitter
+    samples, jumping over a gap (what a lost sample looks like in a run
+    file), strictly increasing even where the times jitter."""
+    index = np.arange(len(time))
+    return np.maximum.accumulate(np.rint((time - time[0]) * rate_hz).astype(np.int64) - index) + index
 
 
 def _steps(rec: Recording, name: str) -> tuple[ImportedStep, ...]:
@@ -74,7 +76,7 @@ def _description(settings: dict, analyses: tuple[str, ...]) -> str:
 def _recording(rec: Recording, run_id: str, mode: str, version: str, operator: str, settings: dict,
                analyses: tuple[str, ...], attrs: dict) -> ImportedRecording:
     has_reference = bool(np.all(np.isfinite(rec.ref_rate)))
-    rate_hz = 1.0 / float(np.median(np.diff(rec.time)))
+    rate_hz = sample_rate(rec.time)
     latitude = settings["latitude_deg"]
     return ImportedRecording(
         run_id, mode, version, operator, settings["dut"], f"import of {settings['recording']}", DESCRIPTION,
@@ -93,10 +95,14 @@ def import_recording(path, out_dir="runs", dut: str = "recording", latitude_deg:
     before the file is read; ``report`` receives a warning about the reference."""
     check_serial(dut, "DUT serial (--dut)")
     check_site(str(path), latitude_deg, height_m)
+    if latitude_deg is None and height_m:
+        raise ConfigError(str(path), None, "--height", "a height without --latitude: give both, or neither")
+    if any(unicodedata.category(c) in ("Cc", "Cf") for c in Path(path).name):
+        # the name is stored and printed as the run's procedure: it must not carry terminal controls
+        raise ConfigError(repr(str(path)), None, "", "the file name holds control characters; rename the file")
     rec = read_recording(path, reference=False)
     has_reference = bool(np.all(np.isfinite(rec.ref_rate)))
-    if analyses is None:
-        analyses = ("calibration",) if has_reference else ("noise",)
+    analyses = tuple(dict.fromkeys(analyses)) if analyses else (("calibration",) if has_reference else ("noise",))
     if "calibration" in analyses and not has_reference:
         raise ConfigError(str(path), None, "--analyses", "calibration needs the reference columns (ref_gyro_*, ref_accel_*), "
                                                          "which this recording does not have")

@@ -124,7 +124,8 @@ def test_lost_samples_are_kept_visible_and_refused_by_the_noise_analysis(tmp_pat
     csv = _static_csv(tmp_path / "gap.csv", gap_at=30_000)
     assert main(["import", str(csv), "--out", str(tmp_path), "--limits", LIMITS]) == 1
     err = capsys.readouterr().err
-    assert "cannot analyse the noise" in err and "not consecutive (1 gap(s), the first after 299.99 s)" in err
+    assert "cannot analyse the noise" in err
+    assert "not uniformly spaced (1 interval(s) off 1/100 Hz by more than 1%, the first after 299.99 s, 0.06 s long)" in err
     run = _only_run(tmp_path)  # the run file is kept: the samples are the recording's
     with h5py.File(run) as f:
         counter = f["steps/0000/imu/imu/counter"][()]
@@ -139,6 +140,7 @@ def test_lost_samples_are_kept_visible_and_refused_by_the_noise_analysis(tmp_pat
     (["--dut", "../x"], "--dut"),
     (["--latitude", "nan"], "is not a latitude"),
     (["--limits", "no-such-limits.yaml"], "no-such-limits.yaml"),
+    (["--height", "100"], "a height without --latitude"),
 ])
 def test_bad_import_options_write_nothing(tmp_path, capsys, args, message):
     csv = _static_csv(tmp_path / "s.csv", n=1000)
@@ -181,3 +183,52 @@ def test_a_reference_off_local_gravity_is_reported(recording, tmp_path, capsys):
     assert main(["import", str(recording), "--out", str(tmp_path), "--latitude", "0"]) == 0
     err = capsys.readouterr().err
     assert "the reference specific force is 9.79" in err and "local gravity is 9.78033 m/s^2" in err
+
+
+def test_jittered_and_epoch_times_make_an_intact_run(tmp_path, capsys):
+    """A time 0.6 interval late keeps the counter strictly increasing (the run
+    is intact) and is refused by the noise analysis as the CSV path refuses
+    it; Unix-epoch times written with microseconds give the true rate."""
+    late = _static_csv(tmp_path / "late.csv")
+    text = late.read_text().splitlines()
+    cells = text[30_001].split(",")
+    cells[0] = repr(float(cells[0]) + 0.006)
+    text[30_001] = ",".join(cells)
+    late.write_text("\n".join(text) + "\n")
+    assert main(["import", str(late), "--out", str(tmp_path / "late")]) == 1
+    assert "not uniformly spaced (2 interval(s)" in capsys.readouterr().err
+    run = _only_run(tmp_path / "late")
+    assert all(c.intact for c in check_run(run))
+    with h5py.File(run) as f:
+        counter = f["steps/0000/imu/imu/counter"][()]
+    assert np.all(np.diff(counter) >= 1) and counter[-1] == 60_000  # the late time reads as one sample skipped
+    assert main(["noise", str(late), "--out", str(tmp_path / "csv")]) == 2
+
+    n, rng = 20_000, np.random.default_rng(5)
+    t = 1.7e9 + np.arange(n) / 1000.0
+    data = np.column_stack([t, rng.normal(0, 0.05, (n, 3)), rng.normal(0, 0.002, (n, 3)) + [0, 0, 1]])
+    np.savetxt(tmp_path / "epoch.csv", data, delimiter=",", header=",".join(COLUMNS[:7]), comments="", fmt="%.6f")
+    assert main(["import", str(tmp_path / "epoch.csv"), "--out", str(tmp_path / "epoch")]) == 0
+    assert "20000 samples at 1000 Hz" in capsys.readouterr().out
+    run = _only_run(tmp_path / "epoch")
+    assert all(c.intact for c in check_run(run))
+    assert read_run_info(run).imus["imu"]["sample_rate_hz"] == pytest.approx(1000.0, rel=1e-7)  # the span is known to a microsecond
+
+
+def test_recordings_that_are_not_plain_files_or_cells_are_refused_by_name(tmp_path, capsys):
+    import os
+
+    os.mkfifo(tmp_path / "pipe.csv")
+    assert main(["import", str(tmp_path / "pipe.csv"), "--out", str(tmp_path / "runs")]) == 2
+    assert "not a regular file" in capsys.readouterr().err
+    csv = _static_csv(tmp_path / "s.csv", n=1000)
+    lines = csv.read_text().splitlines()
+    lines[5] = lines[5].replace(lines[5].split(",")[2], "abc", 1)
+    csv.write_text("\n".join(lines) + "\n")
+    assert main(["import", str(csv), "--out", str(tmp_path / "runs")]) == 2
+    assert f"{csv}:6: gyro_y_dps: 'abc' is not a number" in capsys.readouterr().err
+    evil = tmp_path / "evil\nDUT x: PASS\x1b[32m.csv"
+    _static_csv(evil, n=1000)
+    assert main(["import", str(evil), "--out", str(tmp_path / "runs")]) == 2
+    assert "the file name holds control characters" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
