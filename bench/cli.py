@@ -455,6 +455,11 @@ def cmd_runs(args) -> int:
     if folder.exists() and not folder.is_dir():
         raise BenchError(f"{folder}: is a file, not a folder of runs")
     files = sorted(folder.glob("*.h5")) if folder.is_dir() else []
+    # what a process killed while creating a run file leaves: never a run, safe to delete, but not to hide
+    strays = sorted(folder.glob(".*.h5.partial")) if folder.is_dir() else []
+    for stray in strays:
+        print(f"note: {stray}: left by a process that ended while creating a run file "
+              f"({stray.stat().st_size / 1e6:.1f} MB, holds no run; safe to delete)", file=sys.stderr)
     if not files:
         print(f"no run files in {folder}")
         return EXIT_OK

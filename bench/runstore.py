@@ -15,8 +15,11 @@ import json
 import logging
 import math
 import os
+import signal
+import threading
 import time
 import uuid
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
@@ -499,74 +502,24 @@ def write_imported_run(path: str | Path, rec: ImportedRecording) -> None:
     renamed once on disk, never over an existing file; a disk without room for
     it is refused before anything is written."""
     path = Path(path)
+    columns = IMU_COLUMNS | (REFERENCE_COLUMNS if rec.ref_rate is not None else {})
+    need = len(rec.time) * _row_bytes(columns) + (len(rec.steps) + 4) * METADATA_ROOM
+    existing = next(p for p in (path, *path.parents) if p.exists())  # the room is checked before a folder is made
+    room, bound = available_bytes(existing / "probe" if existing.is_dir() else existing, keep=0)
+    if room < need:
+        raise RunWriteError(f"disk full: {megabytes(room)} {bound}; the imported run needs {megabytes(need)}")
     ensure_folder(path.parent)
     if path.exists():
         raise FileExistsError(f"{path}: a run file is never written over")
-    columns = IMU_COLUMNS | (REFERENCE_COLUMNS if rec.ref_rate is not None else {})
-    need = len(rec.time) * _row_bytes(columns) + (len(rec.steps) + 4) * METADATA_ROOM
-    room, bound = available_bytes(path, keep=0)
-    if room < need:
-        raise RunWriteError(f"disk full: {megabytes(room)} {bound}; the imported run needs {megabytes(need)}")
     partial = path.with_name(f".{path.name}.partial")
-    now = utc_now()
     try:
-        with h5py.File(partial, "w") as f:
-            f.attrs.update(
-                format=FORMAT, format_version=2, run_id=rec.run_id, status="complete", mode=rec.mode, created_utc=now,
-                started_utc=now, ended_utc=now, software_version=rec.software_version, procedure_name=rec.name,
-                procedure_path=rec.description_name, procedure_sha256=hashlib.sha256(rec.description.encode()).hexdigest(),
-                station_name="imported recording", station_path="", station_sha256=hashlib.sha256(b"").hexdigest(),
-                operator=rec.operator, seed=-1, abort_reason="", stopped_by="", steps_planned=len(rec.steps),
-                steps_completed=len(rec.steps), estimated_duration_s=float(rec.time[-1] - rec.time[0]),
-                dut_serials=json.dumps({"imu": rec.serial}), **rec.attrs,
-            )
-            src = f.create_group("source")
-            src.create_dataset("procedure", data=rec.description, dtype=_STR)
-            src.create_dataset("station", data="", dtype=_STR)
-            ds = src.create_group("procedure_files").create_dataset("000", data=rec.description, dtype=_STR)
-            ds.attrs.update(path=rec.description_name, relative_path=rec.description_name,
-                            sha256=hashlib.sha256(rec.description.encode()).hexdigest())
-            f.create_dataset("plan", data=json.dumps([
-                {"index": i, "name": s.name, "tags": list(s.tags), "source": s.source,
-                 "estimated_start_s": float(rec.time[s.lo]), "estimated_duration_s": float(rec.time[s.hi - 1] - rec.time[s.lo]),
-                 **s.command} for i, s in enumerate(rec.steps)]), dtype=_STR)
-            site = f.create_group("site")
-            if rec.site is None:
-                site.attrs.update(known=False, latitude_rad=math.nan, height_m=math.nan, heading_rad=0.0,
-                                  gravity_m_s2=math.nan, earth_rate_enu_rad_s=np.full(3, math.nan))
-            else:
-                lat, height = rec.site
-                site.attrs.update(known=True, latitude_rad=lat, height_m=height, heading_rad=0.0,
-                                  gravity_m_s2=normal_gravity(lat, height),
-                                  earth_rate_enu_rad_s=earth_rate_enu(lat))
-            f.create_group("table").attrs.update(
-                backend="none", model="", axis_names=[], axis_vectors=np.zeros((0, 3)), ranges_rad="[]", rate_limits_rad_s=[],
-                acceleration_limits_rad_s2=[], state_rate_hz=0.0)
-            f.create_group("imus").create_group("imu").attrs.update(
-                serial=rec.serial, backend="recording", model="", sample_rate_hz=rec.rate_hz, mount=np.eye(3), lever_arm_m=np.zeros(3))
-            steps = f.create_group("steps")
-            for i, s in enumerate(rec.steps):
-                rows = slice(s.lo, s.hi)
-                g = steps.create_group(f"{i:04d}")
-                g.attrs.update(
-                    index=i, kind=s.kind, name=s.name, tags=json.dumps(list(s.tags)), source=s.source,
-                    command=json.dumps(s.command), status="complete", t_start=float(rec.time[s.lo]),
-                    t_end=float(rec.time[s.hi - 1]), settled_at=s.record[0], record_start=s.record[0], record_end=s.record[1], estimated_duration=float(rec.time[s.hi - 1] - rec.time[s.lo]))
-                table = g.create_group("table")
-                for name, (shape, dtype, unit) in _table_columns(0).items():
-                    table.create_dataset(name, shape=(0, *shape), dtype=dtype).attrs["unit"] = unit
-                table.attrs["n_samples"] = 0
-                ig = g.create_group("imu").create_group("imu")
-                values = {"time": rec.time[rows], "counter": rec.counter[rows], "gyro": rec.gyro[rows],
-                          "accel": rec.accel[rows], "temperature": np.full(s.hi - s.lo, np.nan, np.float32),
-                          "status": np.zeros(s.hi - s.lo, np.uint16)}
-                if rec.ref_rate is not None:
-                    values |= {"reference_rate": rec.ref_rate[rows], "reference_force": rec.ref_force[rows]}
-                for name, (shape, dtype, unit) in columns.items():
-                    ig.create_dataset(name, data=np.asarray(values[name], dtype=dtype)).attrs["unit"] = unit
-                ig.attrs.update(sample_rate_hz=rec.rate_hz, mount=np.eye(3), n_samples=s.hi - s.lo)
-            f.flush()
-            os.fsync(f.id.get_vfd_handle())
+        with _interrupts_deferred() as interrupted:
+            with h5py.File(partial, "w") as f:
+                _fill_imported(f, rec, columns)
+                f.flush()
+                os.fsync(f.id.get_vfd_handle())
+        if interrupted:
+            raise KeyboardInterrupt
         os.rename(partial, path)
     except BaseException as exc:
         partial.unlink(missing_ok=True)
@@ -574,6 +527,81 @@ def write_imported_run(path: str | Path, rec: ImportedRecording) -> None:
             raise RunWriteError(write_problem(path, exc)) from None
         raise
     fsync_directory(path.parent)
+
+
+@contextmanager
+def _interrupts_deferred():
+    """Hold Ctrl-C (SIGINT) while HDF5 writes: raised inside h5py's callbacks
+    it can be swallowed ("Exception ignored") and the write go on. Yields a
+    list that is non-empty if one came; the caller then stops."""
+    came: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield came
+        return
+    previous = signal.signal(signal.SIGINT, lambda *_: came.append(1))
+    try:
+        yield came
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _fill_imported(f: h5py.File, rec: ImportedRecording, columns: dict) -> None:
+    now = utc_now()
+    f.attrs.update(
+        format=FORMAT, format_version=2, run_id=rec.run_id, status="complete", mode=rec.mode, created_utc=now,
+        started_utc=now, ended_utc=now, software_version=rec.software_version, procedure_name=rec.name,
+        procedure_path=rec.description_name, procedure_sha256=hashlib.sha256(rec.description.encode()).hexdigest(),
+        station_name="imported recording", station_path="", station_sha256=hashlib.sha256(b"").hexdigest(),
+        operator=rec.operator, seed=-1, abort_reason="", stopped_by="", steps_planned=len(rec.steps),
+        steps_completed=len(rec.steps), estimated_duration_s=float(rec.time[-1] - rec.time[0]),
+        dut_serials=json.dumps({"imu": rec.serial}), **rec.attrs,
+    )
+    src = f.create_group("source")
+    src.create_dataset("procedure", data=rec.description, dtype=_STR)
+    src.create_dataset("station", data="", dtype=_STR)
+    ds = src.create_group("procedure_files").create_dataset("000", data=rec.description, dtype=_STR)
+    ds.attrs.update(path=rec.description_name, relative_path=rec.description_name,
+                    sha256=hashlib.sha256(rec.description.encode()).hexdigest())
+    f.create_dataset("plan", data=json.dumps([
+        {"index": i, "name": s.name, "tags": list(s.tags), "source": s.source,
+         "estimated_start_s": float(rec.time[s.lo]), "estimated_duration_s": float(rec.time[s.hi - 1] - rec.time[s.lo]),
+         **s.command} for i, s in enumerate(rec.steps)]), dtype=_STR)
+    site = f.create_group("site")
+    if rec.site is None:
+        site.attrs.update(known=False, latitude_rad=math.nan, height_m=math.nan, heading_rad=0.0,
+                          gravity_m_s2=math.nan, earth_rate_enu_rad_s=np.full(3, math.nan))
+    else:
+        lat, height = rec.site
+        site.attrs.update(known=True, latitude_rad=lat, height_m=height, heading_rad=0.0,
+                          gravity_m_s2=normal_gravity(lat, height),
+                          earth_rate_enu_rad_s=earth_rate_enu(lat))
+    f.create_group("table").attrs.update(
+        backend="none", model="", axis_names=[], axis_vectors=np.zeros((0, 3)), ranges_rad="[]", rate_limits_rad_s=[],
+        acceleration_limits_rad_s2=[], state_rate_hz=0.0)
+    f.create_group("imus").create_group("imu").attrs.update(
+        serial=rec.serial, backend="recording", model="", sample_rate_hz=rec.rate_hz, mount=np.eye(3), lever_arm_m=np.zeros(3))
+    steps = f.create_group("steps")
+    for i, s in enumerate(rec.steps):
+        rows = slice(s.lo, s.hi)
+        g = steps.create_group(f"{i:04d}")
+        g.attrs.update(
+            index=i, kind=s.kind, name=s.name, tags=json.dumps(list(s.tags)), source=s.source,
+            command=json.dumps(s.command), status="complete", t_start=float(rec.time[s.lo]),
+            t_end=float(rec.time[s.hi - 1]), settled_at=s.record[0], record_start=s.record[0], record_end=s.record[1],
+            estimated_duration=float(rec.time[s.hi - 1] - rec.time[s.lo]))
+        table = g.create_group("table")
+        for name, (shape, dtype, unit) in _table_columns(0).items():
+            table.create_dataset(name, shape=(0, *shape), dtype=dtype).attrs["unit"] = unit
+        table.attrs["n_samples"] = 0
+        ig = g.create_group("imu").create_group("imu")
+        values = {"time": rec.time[rows], "counter": rec.counter[rows], "gyro": rec.gyro[rows],
+                  "accel": rec.accel[rows], "temperature": np.full(s.hi - s.lo, np.nan, np.float32),
+                  "status": np.zeros(s.hi - s.lo, np.uint16)}
+        if rec.ref_rate is not None:
+            values |= {"reference_rate": rec.ref_rate[rows], "reference_force": rec.ref_force[rows]}
+        for name, (shape, dtype, unit) in columns.items():
+            ig.create_dataset(name, data=np.asarray(values[name], dtype=dtype)).attrs["unit"] = unit
+        ig.attrs.update(sample_rate_hz=rec.rate_hz, mount=np.eye(3), n_samples=s.hi - s.lo)
 
 
 def _link_counters(group: h5py.Group) -> dict[str, int]:

@@ -175,7 +175,8 @@ def test_an_import_that_does_not_fit_is_refused_and_leaves_nothing(tmp_path, che
     r = bench("import", str(csv), "--out", str(tmp_path / "runs"), limit=1_000_000, checked=checked)
     assert r.returncode == 2 and "bench: " in r.stderr
     assert ("disk full" if checked else "File too large") in r.stderr
-    assert not list((tmp_path / "runs").iterdir())  # neither a run file nor a stray partial one
+    runs = tmp_path / "runs"
+    assert not runs.exists() if checked else not list(runs.iterdir())  # no folder made, or no file left in it
 
 
 def test_a_reference_off_local_gravity_is_reported(recording, tmp_path, capsys):
@@ -232,3 +233,30 @@ def test_recordings_that_are_not_plain_files_or_cells_are_refused_by_name(tmp_pa
     assert main(["import", str(evil), "--out", str(tmp_path / "runs")]) == 2
     assert "the file name holds control characters" in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()
+
+
+def test_bench_runs_names_what_a_killed_import_left(tmp_path, capsys):
+    (tmp_path / ".20261216T000000Z-00000000.h5.partial").write_bytes(b"x" * 1000)
+    assert main(["runs", str(tmp_path)]) == 0
+    captured = capsys.readouterr()
+    assert "no run files in" in captured.out and ".20261216T000000Z-00000000.h5.partial: left by a process" in captured.err
+
+
+def test_ctrl_c_while_the_file_is_written_leaves_nothing(tmp_path, monkeypatch):
+    import os
+    import signal
+
+    import bench.runstore as runstore
+    from bench.recording_import import import_recording
+
+    fill = runstore._fill_imported
+
+    def fill_then_ctrl_c(f, rec, columns):
+        fill(f, rec, columns)
+        os.kill(os.getpid(), signal.SIGINT)  # while HDF5 still has the file open
+
+    monkeypatch.setattr(runstore, "_fill_imported", fill_then_ctrl_c)
+    with pytest.raises(KeyboardInterrupt):
+        import_recording(_static_csv(tmp_path / "s.csv", n=1000), tmp_path / "runs")
+    assert not list((tmp_path / "runs").iterdir())
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # Ctrl-C is the user's again
