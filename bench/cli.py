@@ -432,6 +432,9 @@ def cmd_export(args) -> int:
     target = Path(args.csv)
     if target.exists() and (target.resolve() == Path(args.run).resolve() or _is_hdf5(target)):
         raise BenchError(f"{target}: is an HDF5 file (a run?); bench export never writes over one")
+    if target.is_file() and not args.force:
+        raise BenchError(f"{target}: exists; bench export does not replace a file (it may be the recording a run "
+                         "was imported from): give another name, or --force to replace it")
     require_intact(args.run, "exported")
     imu, columns = run_recording(args.run, args.imu)
     with open_atomic(args.csv) as f:
@@ -722,6 +725,7 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("run")
     export.add_argument("csv")
     export.add_argument("--imu", help="IMU name (default: the first)")
+    export.add_argument("--force", action="store_true", help="replace OUT.csv if it exists (never an HDF5 file)")
     export.set_defaults(func=cmd_export)
 
     runs = sub.add_parser("runs", help="list stored runs with their status")

@@ -83,8 +83,11 @@ def test_an_imported_calibration_is_the_csv_calibration_and_replays_bit_for_bit(
     assert main(["replay", str(run), "--procedure", "procedures/calibration.yaml"]) == 2
     assert "has no procedure to change" in capsys.readouterr().err
 
-    # the export of an imported run is the recording it came from
+    # the export of an imported run is the recording it came from; it never replaces that file unasked
+    assert main(["export", str(run), str(recording)]) == 2
+    assert "does not replace a file" in capsys.readouterr().err
     assert main(["export", str(run), str(tmp_path / "back.csv")]) == 0
+    assert main(["export", str(run), str(tmp_path / "back.csv"), "--force"]) == 0
     assert np.array_equal(np.loadtxt(tmp_path / "back.csv", delimiter=",", skiprows=1),
                           np.loadtxt(recording, delimiter=",", skiprows=1))
 
