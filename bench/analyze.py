@@ -59,26 +59,23 @@ def run_step_means(path) -> dict[str, list[StepMeans]]:
                 lo, hi = step.record_rows(name)
                 if hi <= lo:
                     raise RunFileError(f"{path}: step {label} has no {name} sample in its record window")
-                try:
-                    ref = window_reference(step, name, lo, hi, chain, site, lever[name], window)
-                except RunFileError as exc:
-                    raise RunFileError(f"{path}: {exc}") from None
+                ref = window_reference(path, step, name, lo, hi, chain, site, lever[name], window)
                 out[name].append(StepMeans(kind, step.imu_column(name, "gyro", lo, hi).mean(axis=0),
                                            step.imu_column(name, "accel", lo, hi).mean(axis=0), ref.omega, ref.force,
                                            ref.time, label))
     return out
 
 
-def window_reference(step, imu: str, lo: int, hi: int, chain: AxisChain, site: Site, lever: np.ndarray,
+def window_reference(path, step, imu: str, lo: int, hi: int, chain: AxisChain, site: Site, lever: np.ndarray,
                      window: tuple[float, float]) -> StepReference:
     """The mean reference inputs over a step's record window (rows lo:hi of
     ``imu``), body frame, SI: an imported recording's stored reference, or
-    computed from the recorded table states."""
+    computed from the recorded table states; ``path`` names the run file in errors."""
     if step.has_reference(imu):
         return StepReference(step.imu_column(imu, "reference_rate", lo, hi).mean(axis=0),
                              step.imu_column(imu, "reference_force", lo, hi).mean(axis=0), 0.5 * (window[0] + window[1]))
     if step.table_length() == 0:
-        raise RunFileError(f"step {step.attrs['index']} holds no reference inputs for {imu} (an imported recording "
+        raise RunFileError(f"{path}: step {step.attrs['index']} holds no reference inputs for {imu} (an imported recording "
                            "without reference columns): its outputs cannot be compared with what it sensed")
     t = step.table()
     return step_reference(chain, site, np.array(step.imu_attrs(imu)["mount"]), lever, t["time"], t["angle"], t["rate"], window)

@@ -257,7 +257,7 @@ def cmd_import(args) -> int:
     if args.analyses is not None:
         analyses = tuple(a.strip() for a in args.analyses.split(","))
         unknown = [a for a in analyses if a not in ANALYSES]
-        if unknown or not analyses:
+        if unknown:
             raise BenchError(f"--analyses {args.analyses!r}: expected a comma-separated list of {', '.join(ANALYSES)}")
     limits = _load_limits(args.limits)
     path, imported = import_recording(args.recording, args.out, args.dut, args.latitude, args.height, args.operator or "",

@@ -77,6 +77,7 @@ class NoiseAnalysis:
 
 
 def _static_step(run: RunReader, imu: str):
+    """The step whose noise to analyse, with ``imu``'s rows ``(lo, hi)`` in its record window."""
     best = None
     for step in run.steps():
         a = step.attrs
@@ -87,10 +88,16 @@ def _static_step(run: RunReader, imu: str):
         lo, hi = step.record_rows(imu)
         score = ("noise" in json.loads(a["tags"]), hi - lo)  # the first of equally long ones, as for a recording CSV
         if best is None or score > best[0]:
-            best = (score, step)
+            best = (score, step, lo, hi)
     if best is None:
         raise RunFileError(f"the run has no completed static step with a record window for {imu}")
-    return best[1]
+    return best[1:]
+
+
+def _irregular(dt: np.ndarray, interval: float) -> np.ndarray:
+    """Indices of the sample intervals ``dt`` (s) that depart from ``interval``
+    by more than ``UNIFORM``: a lost sample, or irregular times."""
+    return np.flatnonzero(np.abs(dt / interval - 1) > UNIFORM)
 
 
 def noise_of_imu(path, imu: str, calibration_path=None, keep_tracks: bool = False) -> NoiseAnalysis:
@@ -98,17 +105,16 @@ def noise_of_imu(path, imu: str, calibration_path=None, keep_tracks: bool = Fals
     a long record is never held in memory whole (a few copies of one channel at most)."""
     model = read_calibration(calibration_path) if calibration_path is not None else None
     with RunReader(path) as run:
-        step = _static_step(run, imu)
+        step, lo, hi = _static_step(run, imu)
         a = step.attrs
         window = (float(a["record_start"]), float(a["record_end"]))
-        lo, hi = step.record_rows(imu)
         imu_attrs = step.imu_attrs(imu)
         rate_hz = float(imu_attrs["sample_rate_hz"])
         label = f"{int(a['index'])}: {a['name']}"
         if hi - lo < MIN_SAMPLES:
             raise RunFileError(f"{path}: step {label} holds only {hi - lo} samples of {imu}; too few for noise analysis")
         t = step.imu_column(imu, "time", lo, hi)
-        off = np.flatnonzero(np.abs(np.diff(t) * rate_hz - 1) > UNIFORM)  # a lost sample, or irregular times
+        off = _irregular(np.diff(t), 1.0 / rate_hz)
         if len(off):
             k = int(off[0])
             raise RunFileError(f"{path}: step {label}: {imu}'s samples are not uniformly spaced ({len(off)} interval(s) "
@@ -118,7 +124,8 @@ def noise_of_imu(path, imu: str, calibration_path=None, keep_tracks: bool = Fals
         ref = None
         if model is not None:
             chain, site = chain_and_site(run)
-            ref = window_reference(step, imu, lo, hi, chain, site, np.array(run.group_attrs(f"imus/{imu}")["lever_arm_m"]), window)
+            ref = window_reference(path, step, imu, lo, hi, chain, site, np.array(run.group_attrs(f"imus/{imu}")["lever_arm_m"]),
+                                   window)
 
         def channel(c: int) -> np.ndarray:
             return step.imu_column(imu, "gyro" if c < 3 else "accel", lo, hi, c % 3)
@@ -137,14 +144,14 @@ def analyse_channels(imu: str, label: str, rate_hz: float, n: int, channel, meas
     allans, fits, terms, acf, summaries, tracks, before, after = [], [], [], [], [], [], [], []
     decimate = max(1, int(round(rate_hz / DECIMATE_HZ)))
     kept = len(range(0, n, decimate))
+    # one pass over the record for the shown taus and the fit's octaves together
+    m_shown = averaging_factors(n, rate_hz)
+    m_fit = np.round(octave_taus(n, rate_hz) * rate_hz)
     for c in range(len(CHANNELS)):
         y = channel(c)
         if not np.ptp(y) > 0:
             raise RunFileError(f"{CHANNELS[c]} of {imu} is constant over {label} (a stuck or saturated output): "
                                "it has no noise to analyse")
-        # one pass over the record for the shown taus and the fit's octaves together
-        m_shown = averaging_factors(n, rate_hz)
-        m_fit = np.round(octave_taus(n, rate_hz) * rate_hz)
         both = overlapping_adev(y, rate_hz, taus_s=np.union1d(m_shown, m_fit) / rate_hz)
         m_both = np.round(both.taus_s * rate_hz)
         fits.append(select(both, np.isin(m_both, m_fit)))
@@ -182,7 +189,6 @@ def analyse_channels(imu: str, label: str, rate_hz: float, n: int, channel, meas
                          np.array(before), np.array(after), fits[0].taus_s, octave, full_tracks=tuple(tracks))
 
 
-
 def noise_of_recording(path) -> NoiseAnalysis:
     """Noise analysis of a recording CSV (docs/csv-import.md; its ``ref_*``
     columns may be left out): its longest static segment if it has a
@@ -202,7 +208,7 @@ def noise_of_recording(path) -> NoiseAnalysis:
         lo, hi, label = best.first, best.stop, f"static segment {best.start:.2f}-{best.end:.2f} s"
     dt = np.diff(rec.time[lo:hi])
     median = float(np.median(dt))
-    off = np.flatnonzero(np.abs(dt / median - 1) > UNIFORM)
+    off = _irregular(dt, median)
     if len(off):
         row = lo + int(off[0]) + 1
         raise ConfigError(rec.path, _line_of_row(Path(rec.path), row), "time_s",

@@ -460,7 +460,7 @@ class ImportedStep:
     kind: str
     name: str
     tags: tuple[str, ...]
-    source: str  # file:first line-last line
+    source: str  # "FILE: rows A-B", the recording's data rows, 1-based
     lo: int
     hi: int
     record: tuple[float, float]
