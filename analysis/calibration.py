@@ -16,6 +16,17 @@ that the reported 1-sigma allow for a bias that drifts from step to step.
 
 ``G`` is diagonal (the paper's model) unless ``full_g=True``.
 
+``session`` (optional, one integer per step) names the session of a resumed
+run each step was recorded in. Between sessions an IMU may have been
+switched off and on, and a MEMS bias does not come back to the same value
+(IEEE Std 1293-2018 and 952-1997 call the spread turn-on to turn-on
+repeatability, often larger than the in-run drift), so each earlier session
+gets its own bias, fitted as an offset from the last session's: ``bias`` is
+the bias of the last session (the unit as it left the table), ``bias_offset[s]``
+the bias of the s-th earlier session minus it. An offset the steps cannot
+separate from another parameter takes that parameter with it into
+``not_estimated``; the offset itself is then assumed 0.
+
 Before a fit, its design is screened (:mod:`analysis.identifiability`): a
 parameter the steps cannot determine (no rate plateaus about an axis, gravity
 never turned through an axis) is not fitted; it keeps its assumed value
@@ -42,6 +53,7 @@ FORCE_EXCITATION = 0.1 * 9.80665  # m/s^2
 CONSTANT_EXCITATION = 1.0  # one equation's worth, for a bias
 _AXES = "xyz"
 _FIELDS = ("matrix", "bias", "g_sensitivity")
+_NUISANCE = "bias_offset"  # per-session bias offsets: in the fit, never a published parameter
 
 
 @dataclass(frozen=True)
@@ -85,6 +97,10 @@ class TriadCalibration:
     tau: float = 0.0  # correlation time of the equation errors, s (0: independent)
     n_equations: int = 0
     not_estimated: tuple[NotEstimated, ...] = ()
+    # resumed runs: (sessions - 1, 3) bias of each earlier session minus the last one's, with sigmas (NaN: assumed 0)
+    bias_offset: np.ndarray | None = None
+    bias_offset_sigma: np.ndarray | None = None
+    sessions: tuple[int, ...] = ()  # the session numbers, as given, in the order of bias_offset's rows, then the last
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,19 +145,32 @@ def _term(sensor: str, field: str, i: int, j: int | None, values: np.ndarray, as
     return _Term(field, (i,) if j is None else (i, j), column, name, assumed)
 
 
-def _accel_rows(force: np.ndarray) -> list[list[_Term]]:
+def _offsets(sensor: str, i: int, session: np.ndarray | None) -> list[_Term]:
+    """Row i's bias offsets of every session but the last (see the module doc)."""
+    if session is None:
+        return []
+    terms = []
+    for k, s in enumerate(np.unique(session)[:-1]):
+        label = f"{sensor} {_AXES[i]} bias offset of session {s}"
+        column = DesignColumn((session == s).astype(float), CONSTANT_EXCITATION, label)
+        terms.append(_Term(_NUISANCE, (k, i), column, f"{sensor}.bias_offset.{s}.{_AXES[i]}", 0.0))
+    return terms
+
+
+def _accel_rows(force: np.ndarray, session: np.ndarray | None = None) -> list[list[_Term]]:
     ones = np.ones(len(force))
     return [[_term("accel", "matrix", i, j, force[:, j], float(i == j)) for j in range(3)]
-            + [_term("accel", "bias", i, None, ones, 0.0)] for i in range(3)]
+            + [_term("accel", "bias", i, None, ones, 0.0)] + _offsets("accel", i, session) for i in range(3)]
 
 
-def _gyro_rows(omega, force, full_g: bool, matrix=None, g_sensitivity=None) -> list[list[_Term]]:
+def _gyro_rows(omega, force, full_g: bool, matrix=None, g_sensitivity=None, session=None) -> list[list[_Term]]:
     """Rows of ``gyro = K omega + b + G force``; K (or G) given is left out of the design."""
     ones = np.ones(len(force))
     rows = []
     for i in range(3):
         row = [] if matrix is not None else [_term("gyro", "matrix", i, j, omega[:, j], float(i == j)) for j in range(3)]
         row.append(_term("gyro", "bias", i, None, ones, 0.0))
+        row += _offsets("gyro", i, session)
         if g_sensitivity is None:
             row += [_term("gyro", "g_sensitivity", i, j, force[:, j], 0.0) for j in (range(3) if full_g else (i,))]
         rows.append(row)
@@ -155,7 +184,7 @@ def _screen(sensor: str, rows: list[list[_Term]], n: int) -> tuple[list[list[_Te
         reasons = undetermined([t.column for t in row])
         kept.append([t for k, t in enumerate(row) if k not in reasons])
         dropped += [NotEstimated(t.name, t.column.label, t.field, t.index, t.assumed, reasons[k])
-                    for k, t in enumerate(row) if k in reasons]
+                    for k, t in enumerate(row) if k in reasons and t.field != _NUISANCE]
         if len(kept[-1]) >= n:
             raise ValueError(f"{n} steps cannot determine the {len(kept[-1])} parameters of a {sensor} row")
     if not any(kept):
@@ -177,16 +206,19 @@ def gyro_not_estimated(omega_ref: np.ndarray, force_ref: np.ndarray, full_g: boo
 
 
 def _fit_rows(sensor: str, rows: list[list[_Term]], targets: list[np.ndarray], time: np.ndarray,
-              matrix0: np.ndarray, g0: np.ndarray | None) -> TriadCalibration:
+              matrix0: np.ndarray, g0: np.ndarray | None, session: np.ndarray | None = None) -> TriadCalibration:
     """Screen, fit the determined terms of every row (the others at their assumed
     values, moved to the target side) and collect the triad."""
     kept, dropped = _screen(sensor, rows, len(time))
     fitted = {t.field for row in rows for t in row}
+    sessions = () if session is None else tuple(int(s) for s in np.unique(session))
+    n_offsets = max(len(sessions) - 1, 0)
     values = {"matrix": np.array(matrix0, dtype=float), "bias": np.zeros(3),
-              "g_sensitivity": None if g0 is None else np.array(g0, dtype=float)}
+              "g_sensitivity": None if g0 is None else np.array(g0, dtype=float), _NUISANCE: np.zeros((n_offsets, 3))}
     # NaN (null in calibration.json) for every element not fitted: not estimated, or not in the model at all
     # (the off-diagonal g-sensitivity of the diagonal model is an assumption, not a zero known exactly)
     sigmas = {f: (np.full(3 if f == "bias" else (3, 3), np.nan) if f in fitted else None) for f in _FIELDS}
+    sigmas[_NUISANCE] = np.full((n_offsets, 3), np.nan)
     designs, ys, fit_rows = [], [], []
     for i, (row, use) in enumerate(zip(rows, kept)):
         y = targets[i] - sum((t.assumed * t.column.values for t in row if t not in use), np.zeros(len(time)))
@@ -205,13 +237,28 @@ def _fit_rows(sensor: str, rows: list[list[_Term]], targets: list[np.ndarray], t
         g_sensitivity=values["g_sensitivity"], g_sensitivity_sigma=sigmas["g_sensitivity"],
         parameters=tuple(tuple(t.name for t in kept[i]) for i in fit_rows), covariances=tuple(r.covariance for r in fit.rows),
         residual_sigma=residual_sigma, tau=fit.tau, n_equations=fit.n, not_estimated=tuple(dropped),
+        bias_offset=values[_NUISANCE] if n_offsets else None, bias_offset_sigma=sigmas[_NUISANCE] if n_offsets else None,
+        sessions=sessions,
     )
 
 
-def fit_accelerometer(force_ref: np.ndarray, accel: np.ndarray, time: np.ndarray) -> TriadCalibration:
-    """K and b of ``accel = K force_ref + b`` from static steps (n, 3) each."""
-    _check(force_ref, accel, time)
-    return _fit_rows("accel", _accel_rows(force_ref), [accel[:, i] for i in range(3)], time, np.eye(3), None)
+def _sessions(session, n: int) -> np.ndarray | None:
+    """``session`` as an integer array, None when every step is in one session."""
+    if session is None:
+        return None
+    session = np.asarray(session)
+    if session.shape != (n,) or not np.issubdtype(session.dtype, np.integer):
+        raise ValueError("session needs one integer per step")
+    return session if len(np.unique(session)) > 1 else None
+
+
+def fit_accelerometer(force_ref: np.ndarray, accel: np.ndarray, time: np.ndarray, session=None) -> TriadCalibration:
+    """K and b of ``accel = K force_ref + b`` from static steps (n, 3) each;
+    ``session`` (n,) integers for a resumed run (see the module doc)."""
+    n = _check(force_ref, accel, time)
+    session = _sessions(session, n)
+    return _fit_rows("accel", _accel_rows(force_ref, session), [accel[:, i] for i in range(3)], time, np.eye(3), None,
+                     session)
 
 
 def fit_gyro_static(omega_ref, force_ref, gyro, time, matrix=None, full_g: bool = False) -> TriadCalibration:
@@ -234,9 +281,11 @@ def fit_gyro_dynamic(omega_ref, force_ref, gyro, time, g_sensitivity=None) -> Tr
                      np.eye(3), g)
 
 
-def fit_gyro(omega_ref, force_ref, gyro, time, full_g: bool = False) -> TriadCalibration:
+def fit_gyro(omega_ref, force_ref, gyro, time, full_g: bool = False, session=None) -> TriadCalibration:
     """K, b and G of ``gyro = K omega_ref + b + G force_ref`` over static and
-    rate steps together (rows of all steps stacked)."""
-    _check(omega_ref, force_ref, gyro, time)
-    return _fit_rows("gyro", _gyro_rows(omega_ref, force_ref, full_g), [gyro[:, i] for i in range(3)], time, np.eye(3),
-                     np.zeros((3, 3)))
+    rate steps together (rows of all steps stacked); ``session`` as in
+    :func:`fit_accelerometer`."""
+    n = _check(omega_ref, force_ref, gyro, time)
+    session = _sessions(session, n)
+    return _fit_rows("gyro", _gyro_rows(omega_ref, force_ref, full_g, session=session), [gyro[:, i] for i in range(3)],
+                     time, np.eye(3), np.zeros((3, 3)), session)

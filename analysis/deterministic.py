@@ -26,7 +26,10 @@ MIN_STATIC = 9  # positions for the 12 accelerometer parameters with redundancy 
 
 @dataclass(frozen=True, eq=False)
 class StepMeans:
-    """Means over one record window, body frame, SI; ``time`` its mid-time, s."""
+    """Means over one record window, body frame, SI; ``time`` its mid-time, s;
+    ``session`` the session (1 the first) of a resumed run it was recorded in, where the
+    IMU's biases may differ from one session to the next
+    (:mod:`analysis.calibration`)."""
 
     kind: str  # static | dynamic
     gyro: np.ndarray
@@ -35,6 +38,7 @@ class StepMeans:
     force_ref: np.ndarray
     time: float
     label: str = ""
+    session: int = 1
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,12 +86,14 @@ def _static_steps(steps: list[StepMeans]) -> list[StepMeans]:
 def calibrate(steps: list[StepMeans], full_g: bool = False) -> Calibration:
     """The accelerometers from the static steps, the gyroscopes from all steps
     together; what the steps cannot determine is reported as not estimated
-    (:attr:`Calibration.not_estimated`), never fitted."""
-    w_s, f_s, _, a_s, t_s = _stack(_static_steps(steps))
+    (:attr:`Calibration.not_estimated`), never fitted. Steps of more than one
+    session give each earlier session its own biases (``bias_offset``)."""
+    static = _static_steps(steps)
+    w_s, f_s, _, a_s, t_s = _stack(static)
     w, f, g, _, t = _stack(steps)
     try:
-        accel = fit_accelerometer(f_s, a_s, t_s)
-        gyro = fit_gyro(w, f, g, t, full_g)
+        accel = fit_accelerometer(f_s, a_s, t_s, [s.session for s in static])
+        gyro = fit_gyro(w, f, g, t, full_g, [s.session for s in steps])
     except ValueError as exc:
         raise NotEnoughData(str(exc)) from None
     return Calibration(accel, gyro, len(w_s), len(steps) - len(w_s))

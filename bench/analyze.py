@@ -41,6 +41,7 @@ def run_step_means(path) -> dict[str, list[StepMeans]]:
         chain, site = chain_and_site(run)
         lever = {name: np.array(run.group_attrs(f"imus/{name}")["lever_arm_m"], dtype=float) for name in run.imu_names}
         out: dict[str, list[StepMeans]] = {name: [] for name in run.imu_names}
+        starts = session_starts(run.attrs, path)
         for step in run.steps():
             a = step.attrs
             if a["status"] != "complete" or a["kind"] not in ("position", "wait", "rate"):
@@ -62,8 +63,32 @@ def run_step_means(path) -> dict[str, list[StepMeans]]:
                 ref = window_reference(path, step, name, lo, hi, chain, site, lever[name], window)
                 out[name].append(StepMeans(kind, step.imu_column(name, "gyro", lo, hi).mean(axis=0),
                                            step.imu_column(name, "accel", lo, hi).mean(axis=0), ref.omega, ref.force,
-                                           ref.time, label))
+                                           ref.time, label, 1 + sum(int(a["index"]) >= k for k in starts)))
     return out
+
+
+def session_starts(attrs, path) -> list[int]:
+    """The first steps of a run's later sessions, where its IMUs' biases may
+    have changed: those of a hardware run resumed with ``bench run --resume``
+    (the unit may have been switched off and on in between), and a replay's
+    of its source's. A simulated run is resumed by re-simulating what came
+    before, so it is one session."""
+    mode = str(attrs.get("mode", ""))
+    key = {"hardware": "resumes", "replay": "replay_source_sessions"}.get(mode)
+    if key is None or key not in attrs:
+        return []
+    try:
+        value = json.loads(attrs[key])
+        return sorted({int(r["from_step"]) if mode == "hardware" else int(r) for r in value})
+    except (ValueError, TypeError, KeyError) as exc:
+        raise RunFileError(f"{path}: attribute {key} is not a list of "
+                           f"{'resumes with from_step' if mode == 'hardware' else 'step indices'} ({exc})") from None
+
+
+def source_sessions(path) -> list[int]:
+    """:func:`session_starts` of the run file at ``path``, for its replay."""
+    with RunReader(path) as run:
+        return session_starts(run.attrs, path)
 
 
 def window_reference(path, step, imu: str, lo: int, hi: int, chain: AxisChain, site: Site, lever: np.ndarray,

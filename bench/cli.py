@@ -175,6 +175,7 @@ def _resume(args) -> int:
 def cmd_replay(args) -> int:
     from bench.operator import AutoOperator
     from bench.progress import Progress
+    from bench.analyze import source_sessions
     from bench.recording_import import is_imported, replay_import
     from bench.replay import prepare_replay
     from bench.runner import run_plan
@@ -194,9 +195,11 @@ def cmd_replay(args) -> int:
     src = station.source
     out = args.out or str(Path(args.run).parent)
     progress = Progress(len(plan.steps), plan.estimated_duration, enabled=not args.quiet)
+    attrs = {"replay_source_run_id": src.run_id, "replay_source_sha256": src.sha256, "replay_source_path": str(src.path)}
+    if not args.procedure:  # the source's steps, numbered as there: its sessions carry over to the calibration
+        attrs["replay_source_sessions"] = json.dumps(source_sessions(src.path))
     outcome = run_plan(plan, out, AutoOperator(), seed=src.seed, station=station, progress=progress, mode="replay",
-                       attrs={"replay_source_run_id": src.run_id, "replay_source_sha256": src.sha256,
-                              "replay_source_path": str(src.path)})
+                       attrs=attrs)
     return _ended(plan, outcome, limits, None)
 
 

@@ -5,7 +5,8 @@
  "model": ..., "units": {...},
  "accelerometer": {"bias", "matrix", "bias_sigma", "matrix_sigma"},
  "gyroscope": {"bias", "matrix", "g_sensitivity", "bias_sigma", "matrix_sigma", "g_sensitivity_sigma"},
- "not_estimated": [{"parameter", "label", "triad", "field", "index", "assumed", "reason"}, ...]}
+ "not_estimated": [{"parameter", "label", "triad", "field", "index", "assumed", "reason"}, ...],
+ "sessions": {"sessions", "accelerometer": {"bias_offset", "bias_offset_sigma"}, "gyroscope": {...}}}
 ```
 
 SI units (m/s^2, rad/s, rad/s per m/s^2); ``matrix`` is K in ``output = K @ true
@@ -13,8 +14,11 @@ SI units (m/s^2, rad/s, rad/s per m/s^2); ``matrix`` is K in ``output = K @ true
 its assumed value (identity, zero), its sigma is ``null`` and
 ``not_estimated`` says why; a sigma array none of whose elements was
 estimated is ``null`` as a whole (as version 1 always wrote the gyro K of a
-static-only calibration). ``model``, ``units`` and ``not_estimated`` are
+static-only calibration). ``model``, ``units``, ``not_estimated`` and ``sessions`` are
 additions within version 1: a reader of the earlier files ignores them.
+``sessions`` is there only for a resumed hardware run: ``bias`` is then the
+last session's and ``bias_offset[k]`` (one row per earlier session) the
+bias of session ``sessions[k]`` minus it (:mod:`analysis.calibration`).
 docs/calibration.md has the details.
 
 :func:`write_calibration` writes ``calibration.json`` and ``calibration.h``
@@ -76,7 +80,40 @@ def calibration_document(cal: Calibration, dut: str, run_id: str, software_versi
              "reason": n.reason}
             for key, triad in (("accelerometer", a), ("gyroscope", g)) for n in triad.not_estimated
         ],
-    }
+    } | session_document(cal)
+
+
+def session_document(cal: Calibration) -> dict:
+    """``{"sessions": ...}`` of calibration.json for a calibration over several sessions, else {}."""
+    a, g = cal.accelerometer, cal.gyroscope
+    if a.bias_offset is None and g.bias_offset is None:
+        return {}
+    out = {"sessions": list(a.sessions or g.sessions)}
+    for key, triad in (("accelerometer", a), ("gyroscope", g)):
+        if triad.bias_offset is not None:
+            out[key] = {"bias_offset": _list(triad.bias_offset),
+                        "bias_offset_sigma": [_sigma_list(row) or [None] * 3 for row in triad.bias_offset_sigma]}
+    return {"sessions": out}
+
+
+def session_notes(doc: dict) -> list[str]:
+    """What a calibration over several sessions means, and each earlier
+    session's bias offset that exceeds 3 sigma, in mg and deg/s."""
+    sessions = doc.get("sessions")
+    if not sessions:
+        return []
+    last = sessions["sessions"][-1]
+    notes = [f"the run was recorded in {len(sessions['sessions'])} sessions (resumed): each session has its own biases "
+             f"(the IMU may have been switched off and on); the biases given are session {last}'s"]
+    for key, unit, factor in (("accelerometer", "mg", 1e3 / 9.80665), ("gyroscope", "deg/s", 180.0 / np.pi)):
+        for session, values, sigmas in zip(sessions["sessions"], sessions.get(key, {}).get("bias_offset", []),
+                                           sessions.get(key, {}).get("bias_offset_sigma", [])):
+            moved = [f"{axis} {v * factor:+.4g} ± {e * factor:.2g} {unit}" for axis, v, e in zip("xyz", values, sigmas)
+                     if e is not None and abs(v) > 3 * e]
+            if moved:
+                notes.append(f"{key} bias in session {session} differed from session {last}'s beyond 3 sigma: "
+                             + ", ".join(moved))
+    return notes
 
 
 def write_calibration(folder: str | Path, doc: dict) -> tuple[Path, Path]:

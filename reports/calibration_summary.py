@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from analysis.deterministic import Calibration, Residuals
+from reports.calibration_file import session_document, session_notes
 
 _D, _G0 = math.pi / 180.0, 9.80665
 _AXES = "xyz"
@@ -67,6 +68,7 @@ def format_summary(title: str, cal: Calibration, residuals: Residuals | None = N
     width = max(len(r[0]) for r in rows)
     lines = [title, f"  {cal.n_static} static positions, {cal.n_dynamic} rate plateaus; "
              f"error correlation time: accel {_tau(cal.accelerometer.tau)}, gyro {_tau(cal.gyroscope.tau)}"]
+    lines += [f"  {note}" for note in session_notes(session_document(cal))]
     if cal.not_estimated:
         lines.append(f"  {len(cal.not_estimated)} parameter(s) not estimated: the steps do not determine them; "
                      "they keep their assumed values")

@@ -26,7 +26,7 @@ from bench.names import safe_filename
 from bench.runstore import RunReader, read_analysis, read_analysis_tables, read_sources, run_folder
 from reports import figures
 from reports.acceptance import AcceptanceRecord
-from reports.calibration_file import model_from_document
+from reports.calibration_file import model_from_document, session_notes
 from reports.noise_summary import LEGEND as NOISE_LEGEND, cell_text
 
 _DEFAULT_UNITS = {  # group -> display unit when the limits name none
@@ -119,6 +119,7 @@ def _calibration_section(path, imu: str, serial: str, units: dict) -> dict:
     header = folder / "calibration.h"
     return {
         "calibration_table": _calibration_table(doc, units),
+        "calibration_notes": session_notes(doc),
         "calibration_si": si,
         "calibration_path": str(folder / "calibration.json"),
         "header_path": str(header) if header.exists() else "",

@@ -8,7 +8,9 @@ session 2 continues on a fresh IMU state. Its stored times are either true
 shifts the accelerometer biases of session 2 by JUMP_MG * (1, -1, 0.5) mg, as
 an IMU powered off and on between the sessions would (its turn-on bias).
 Prints the z-scores (estimate - truth) / sigma of all 27 parameters over the
-seeds, and the accelerometer's fitted error correlation time.
+seeds, and the accelerometer's fitted error correlation time, for the
+calibration with one bias over the run and with a bias per session (what
+``bench analyze`` does for a resumed hardware run).
 
     python tests/benchmarks/resume_gap.py [K] [GAP_S] [SEEDS] [STATION] [JUMP_MG]
 
@@ -42,9 +44,10 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def resumed_run(config, seed: int, k: int, gap: float, true_times: bool, out: Path,
-                jump_mg: float = 0.0) -> tuple[np.ndarray, float]:
+                jump_mg: float = 0.0) -> list[tuple[np.ndarray, float]]:
     """z-scores of a run faulted at step ``k`` and resumed ``gap`` s later, and
-    the accelerometer's error correlation time, s."""
+    the accelerometer's error correlation time, s, calibrated with one bias
+    and with a bias per session (the true bias: the last session's)."""
     plan = compile_plan(load_procedure(ROOT / "procedures" / "calibration.yaml"), config)
     first = build_station(config, seed, VirtualClock())
     fault_at = plan.steps[k].estimated_start + 3.0
@@ -68,15 +71,20 @@ def resumed_run(config, seed: int, k: int, gap: float, true_times: bool, out: Pa
     writer = RunWriter.resume(outcome.path, point.plan, point.first_step, "benchmark")
     assert Sequencer(point.plan, second, writer, AutoOperator()).run().status == "complete"
     second.close()
-    cal = calibrate(run_step_means(outcome.path)["imu1"])
+    steps = run_step_means(outcome.path)["imu1"]
     truth = config.imus[0].truth
-    a, g = cal.accelerometer, cal.gyroscope
-    value = np.concatenate([a.bias, a.matrix.ravel(), g.bias, g.matrix.ravel(), np.diag(g.g_sensitivity)])
-    sigma = np.concatenate([a.bias_sigma, a.matrix_sigma.ravel(), g.bias_sigma, g.matrix_sigma.ravel(),
-                            np.diag(g.g_sensitivity_sigma)])
-    true = np.concatenate([truth.accel_bias, truth.accel_matrix.ravel(), truth.gyro_bias, truth.gyro_matrix.ravel(),
-                           np.diag(truth.g_sensitivity)])
-    return (value - true) / sigma, a.tau
+    true = np.concatenate([jumped.accel_bias, truth.accel_matrix.ravel(), truth.gyro_bias, truth.gyro_matrix.ravel(),
+                           np.diag(truth.g_sensitivity)])  # the bias as in the last session
+    out = []
+    for sessions in (False, True):
+        cal = calibrate([replace(s, session=1 + (int(s.label.split(":")[0]) >= point.first_step)) if sessions else s
+                         for s in steps])
+        a, g = cal.accelerometer, cal.gyroscope
+        value = np.concatenate([a.bias, a.matrix.ravel(), g.bias, g.matrix.ravel(), np.diag(g.g_sensitivity)])
+        sigma = np.concatenate([a.bias_sigma, a.matrix_sigma.ravel(), g.bias_sigma, g.matrix_sigma.ravel(),
+                                np.diag(g.g_sensitivity_sigma)])
+        out.append(((value - true) / sigma, a.tau))
+    return out
 
 
 def main(k: int = 14, gap: float = 900.0, seeds: int = 4, station: str | None = None, jump_mg: float = 0.0) -> None:
@@ -86,12 +94,13 @@ def main(k: int = 14, gap: float = 900.0, seeds: int = 4, station: str | None = 
         for true_times in (False, True):
             runs = [resumed_run(config, seed, k, gap, true_times, Path(tmp) / f"{true_times}-{seed}", jump_mg)
                     for seed in range(1, seeds + 1)]
-            z, taus = np.array([r[0] for r in runs]), [r[1] for r in runs]
-            label = "true times    " if true_times else "squeezed to 1 s"
-            print(f"{label}: fault at step {k}, {gap:g} s gap, {seeds} seeds: max |z| {np.abs(z).max():.1f}, "
-                  f"beyond 3 sigma {int((np.abs(z) > 3).sum())} of {z.size}, rms z {np.sqrt(np.mean(z ** 2)):.2f}, "
-                  f"accel tau {', '.join(f'{t:.3g}' for t in taus)} s")
-
+            for model in (0, 1):
+                z, taus = np.array([r[model][0] for r in runs]), [r[model][1] for r in runs]
+                label = ("true times" if true_times else "squeezed to 1 s") + (", a bias per session" if model else
+                                                                                ", one bias")
+                print(f"{label:<36}: fault at step {k}, {gap:g} s gap, {seeds} seeds: max |z| {np.abs(z).max():.1f}, "
+                      f"beyond 3 sigma {int((np.abs(z) > 3).sum())} of {z.size}, rms z {np.sqrt(np.mean(z ** 2)):.2f}, "
+                      f"accel tau {', '.join(f'{t:.3g}' for t in taus)} s")
 
 if __name__ == "__main__":
     args = sys.argv[1:]
