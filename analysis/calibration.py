@@ -45,11 +45,12 @@ import numpy as np
 
 from analysis.identifiability import DesignColumn, undetermined
 from analysis.least_squares import fit_ar1
+from common.units import STANDARD_GRAVITY
 
 # Least independent excitation (root-sum-square over the steps) for a parameter to count as determined:
 # its sigma is then at most (equation error) / excitation, e.g. 0.001 deg/s / 1 deg/s = 1000 ppm.
 RATE_EXCITATION = math.radians(1.0)  # rad/s; the Earth rate (7.3e-5 rad/s) alone is far below it
-FORCE_EXCITATION = 0.1 * 9.80665  # m/s^2
+FORCE_EXCITATION = 0.1 * STANDARD_GRAVITY  # m/s^2
 CONSTANT_EXCITATION = 1.0  # one equation's worth, for a bias
 _AXES = "xyz"
 _FIELDS = ("matrix", "bias", "g_sensitivity")

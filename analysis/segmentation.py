@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.units import STANDARD_GRAVITY
+
 BLOCK = 0.1  # s
 
 
@@ -50,7 +52,7 @@ def find_segments(
     ref_rate: np.ndarray,
     ref_force: np.ndarray,
     rate_tolerance: float = math.radians(0.05),
-    force_tolerance: float = 1e-3 * 9.80665,
+    force_tolerance: float = 1e-3 * STANDARD_GRAVITY,
     static_rate: float = math.radians(0.1),
     settle: float = 1.0,
     min_duration: float = 2.0,

@@ -22,8 +22,8 @@ from analysis.earth import Site
 from analysis.kinematics import AxisChain
 from analysis.reference import StepReference, body_inputs, step_reference
 from bench import __version__
-from bench.errors import RunFileError
 from bench.runstore import RunReader, dut_serials, is_being_written, read_run_info, require_intact, run_folder, write_analysis
+from common.errors import RunFileError
 from reports.calibration_file import calibration_document, write_calibration
 
 STATIC_RATE = math.radians(1e-3)  # rad/s: a step whose table turns slower than this is static

@@ -12,12 +12,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from bench.clock import Clock, RealClock, VirtualClock
+from analysis.motion_profile import Servo
 from bench.station import StationConfig
+from common.clock import Clock, RealClock, VirtualClock
+from drivers.features import FollowsFixture, ReportsLinkStatistics
 from drivers.imu.protocol import Imu
 from drivers.imu.simulated import SimulatedImu
 from drivers.imu.stim300 import Stim300
-from drivers.sim.motion import Servo
 from drivers.sim.world import World
 from drivers.table.modbus import ModbusTable
 from drivers.table.protocol import RateTable
@@ -41,8 +42,8 @@ class Station:
         """A fixture change the operator has made. On the simulated bench the
         simulated operator makes it, instantly; on hardware it already happened."""
         device = self.imus[imu]
-        if isinstance(device, SimulatedImu):
-            device.mount = mount
+        if isinstance(device, FollowsFixture):
+            device.apply_fixture(mount)
 
     def close(self) -> None:
         for imu in self.imus.values():
@@ -53,7 +54,7 @@ class Station:
         """Per device, what its link counted (CRC errors, drops, ...); devices
         without a link (the in-process simulation) are left out."""
         devices = {"table": self.table, **self.imus}
-        return {name: d.link_statistics() for name, d in devices.items() if hasattr(d, "link_statistics")}
+        return {name: d.link_statistics() for name, d in devices.items() if isinstance(d, ReportsLinkStatistics)}
 
 
 def clock_for(config: StationConfig) -> Clock:
@@ -64,7 +65,7 @@ def clock_for(config: StationConfig) -> Clock:
 def build_station(config: StationConfig, seed: int, clock: Clock | None = None, noise: bool = True) -> Station:
     """Connect the station's devices. ``seed`` makes simulated IMUs reproducible:
     IMU i draws from ``SeedSequence(seed).spawn(n)[i]``. A device that cannot
-    be reached raises :class:`~bench.errors.DeviceError`, after closing the
+    be reached raises :class:`~common.errors.DeviceError`, after closing the
     ones already connected."""
     clock = clock or clock_for(config)
     world = None

@@ -34,7 +34,7 @@ from scipy.spatial.transform import Rotation
 
 from analysis.kinematics import AxisChain, wrap_angle
 from bench.procedure import Attitude
-from bench.station import AxisConfig
+from drivers.table.config import AxisConfig
 
 _UP = np.array([0.0, 0.0, 1.0])
 TOLERANCE = 1e-7  # rad (0.02 arcsec)

@@ -11,11 +11,11 @@ import traceback
 from pathlib import Path
 
 from bench import __version__
-from bench.errors import BenchError, PlanRefused
-from bench.names import check_label, check_serial
 from bench.plan import Plan, compile_plan
 from bench.procedure import load_procedure
 from bench.station import load_station
+from common.errors import BenchError, PlanRefused
+from common.names import check_label, check_serial
 
 log = logging.getLogger("bench")
 
@@ -238,18 +238,18 @@ def _after_run(plan, outcome, limits, operator: str | None) -> int:
 
 
 def _analyses(path, names) -> int:
-    """Run the declared analyses of a complete run, in their order of
-    dependence. One the data refuse is reported and the others still run: the
-    report then says which declared analysis left no result."""
+    """The declared analyses of a complete run (:func:`bench.pipeline.analyse`), printed."""
+    from bench.pipeline import analyse
+
     code = EXIT_OK
-    for name, analyse in (("calibration", lambda: _calibrate_run(path, None, full_g=False)),
-                          ("noise", lambda: _noise_run(path, None, {}))):
-        if name in names:
-            try:
-                code = max(code, analyse())
-            except BenchError as exc:
-                print(f"bench: {path}: cannot analyse the {name}: {exc}", file=sys.stderr)
-                code = max(code, EXIT_ABORTED)
+    for outcome in analyse(path, names):
+        if not outcome.ok:
+            print(f"bench: {path}: {outcome.refused}", file=sys.stderr)
+            code = EXIT_ABORTED
+        elif outcome.name == "calibration":
+            _print_calibrations(outcome.results)
+        else:
+            _print_noise(outcome.results)
     return code
 
 
@@ -303,26 +303,16 @@ def _cancelled_before_start(plan, args, limits, reason: str) -> int:
 
 
 def _report(path, limits, operator) -> int:
-    """Evaluate the run, store the new acceptance record (exclusively, first),
-    then report.html; print the outcome only once the record is stored. A
-    record that cannot be stored makes the command fail and leaves the run
-    file and every earlier record as they were."""
-    from reports.acceptance import EXIT_ZERO, evaluate
-    from reports.html_report import write_report
-    from reports.limits import NO_LIMITS
-    from bench.runstore import run_folder
-    from reports.records import latest_record_id, new_record_id, store_record
+    """Sign the run off (:func:`bench.pipeline.sign_off`) and print the outcome,
+    once the record is stored."""
+    from bench.pipeline import sign_off
 
-    path = Path(path)
-    limits = limits or NO_LIMITS
-    _refuse_live(path, "report on")
-    record = evaluate(path, limits, operator, new_record_id(), latest_record_id(path))
-    try:
-        stored = store_record(record, path)
-    except BenchError as exc:
-        print(f"bench: FAILED: the acceptance record could not be stored: {exc}; no result is valid for this evaluation "
+    done = sign_off(path, limits, operator)
+    if done.record_path is None:
+        print(f"bench: FAILED: {done.failure}; no result is valid for this evaluation "
               "(the run file and earlier records are unchanged)", file=sys.stderr)
         return EXIT_ABORTED
+    record = done.record
     for d in record.duts:
         c = d.counts()
         print(f"DUT {d.serial}: {d.outcome.upper()}  ({c['pass']} pass, {c['conditional']} conditional, {c['fail']} fail, "
@@ -335,36 +325,24 @@ def _report(path, limits, operator) -> int:
                 sigma = "" if m.sigma is None else f" ± {m.sigma:.3g}"
                 print(f"  {shown:<11} {m.name:<28} {m.value:>12.5g}{sigma} {m.unit:<16} margin {m.margin:.4g}")
     rule = record.decision_rule
-    if limits.limits:
+    if limits is not None and limits.limits:
         print(f"decision rule: {rule['rule']}" + (f", guard band w = {rule['k']:g} u" if rule["rule"] == "guarded" else "")
               + f"; uncertainties expanded with k = {rule['k']:g} (about {100 * rule['coverage_probability']:.0f} % coverage)")
     low_tur = sorted({m.name for d in record.duts for m in d.measurements if m.tur_low})
     if low_tur:
         print(f"warning: test uncertainty ratio below 4:1 for {len(low_tur)} measurement(s): {', '.join(low_tur[:6])}"
               + (" ..." if len(low_tur) > 6 else ""), file=sys.stderr)
-    hint = " (no limits given: use --limits reports/limits/NAME.yaml)" if not limits.limits else ""
-    print(f"batch {record.outcome.upper()}{hint}: record {stored}")
-    code = EXIT_OK if record.outcome in EXIT_ZERO else EXIT_ABORTED
-    try:
-        html = write_report(path, record, run_folder(path), stored.with_suffix(".html"))
-    except BenchError as exc:
-        (run_folder(path) / "report.html").unlink(missing_ok=True)  # an older certificate must not pass for this record's
-        print(f"bench: the record is stored, but the HTML report could not be written: {exc}", file=sys.stderr)
+    hint = "" if limits is not None and limits.limits else " (no limits given: use --limits reports/limits/NAME.yaml)"
+    print(f"batch {record.outcome.upper()}{hint}: record {done.record_path}")
+    if done.report_path is None:
+        print(f"bench: {done.failure}", file=sys.stderr)
         return EXIT_ABORTED
-    print(f"report {html}")
-    return code
-
-
-def _refuse_live(path: Path, doing: str) -> None:
-    from bench.runstore import is_being_written
-
-    if is_being_written(path):
-        raise BenchError(f"{path}: the run is still being written by another process; {doing} it once it has ended")
+    print(f"report {done.report_path}")
+    return EXIT_OK if done.accepted else EXIT_ABORTED
 
 
 def _noise_run(path, out_dir, calibrations, dut: str = "recording") -> int:
     from bench.noise import analyze_noise, analyze_noise_recording
-    from reports.noise_summary import format_noise_summary
 
     if path.suffix.lower() == ".csv":
         if calibrations:
@@ -372,11 +350,17 @@ def _noise_run(path, out_dir, calibrations, dut: str = "recording") -> int:
         results = [analyze_noise_recording(path, out_dir, dut)]
     else:
         results = analyze_noise(path, out_dir, calibrations)
+    _print_noise(results)
+    return EXIT_OK
+
+
+def _print_noise(results) -> None:
+    from reports.noise_summary import format_noise_summary
+
     for r in results:
         doc = json.loads(r.path.read_text())
         print(format_noise_summary(f"noise of {r.imu} (DUT {r.serial}), {r.duration_s:.0f} s at {r.rate_hz:g} Hz -> {r.path}",
                                    doc["channels"], r.duration_s))
-    return EXIT_OK
 
 
 def cmd_noise(args) -> int:
@@ -399,17 +383,22 @@ def _calibrate_run(path, out_dir, full_g: bool) -> int:
 
 def _report_calibrations(path, analyse) -> int:
     from analysis.deterministic import NotEnoughData
-    from reports.calibration_summary import format_summary
 
     try:
         results = analyse()
     except NotEnoughData as exc:
         print(f"bench: {path}: cannot calibrate: {exc}", file=sys.stderr)
         return EXIT_ABORTED
+    _print_calibrations(results)
+    return EXIT_OK
+
+
+def _print_calibrations(results) -> None:
+    from reports.calibration_summary import format_summary
+
     for r in results:
         print(format_summary(f"calibration of {r.imu} (DUT {r.serial}) -> {r.path}", r.calibration, r.residuals))
         print(f"  C header -> {r.header}")
-    return EXIT_OK
 
 
 def cmd_analyze(args) -> int:
@@ -429,7 +418,7 @@ def cmd_export(args) -> int:
     from bench.analyze import run_recording
     from bench.recording import write_recording
 
-    from bench.files import open_atomic
+    from common.files import open_atomic
     from bench.runstore import require_intact
 
     target = Path(args.csv)
@@ -487,7 +476,7 @@ def cmd_runs(args) -> int:
 
 def _current_outcome(run_path: Path) -> str:
     """The outcome of the run's current (newest) acceptance record, '-' if it has none."""
-    from reports.records import list_records
+    from bench.records import list_records
 
     valid = [r for r in list_records(run_path) if not r.problem]
     return valid[-1].outcome.upper() if valid else "-"
@@ -495,7 +484,7 @@ def _current_outcome(run_path: Path) -> str:
 
 def cmd_show(args) -> int:
     from bench.runstore import is_being_written, read_analysis, read_run_info
-    from reports.records import list_records
+    from bench.records import list_records
 
     info = read_run_info(args.run)
     a = info.attrs
@@ -548,7 +537,7 @@ def cmd_show(args) -> int:
 
 
 def cmd_verify(args) -> int:
-    from reports.records import verify
+    from bench.records import verify
 
     checks = verify(args.record)
     for c in checks:
@@ -589,7 +578,7 @@ def cmd_simulate(args) -> int:
     import threading
 
     from drivers.sim.instance import user_folder
-    from drivers.sim.virtual_bench import VirtualBench, VirtualBenchOptions
+    from bench.virtual_bench import VirtualBench, VirtualBenchOptions
 
     config = load_station(args.station)
     if not config.simulated:
@@ -619,7 +608,7 @@ def cmd_simulate(args) -> int:
             print(f"  {name}: {what} on {path} (link {link_dir / name})")
         text = bench.station_text("rtu" if args.rtu and args.station_transport == "rtu" else "tcp")
         if args.write_station:
-            from bench.files import write_text_atomic
+            from common.files import write_text_atomic
 
             write_text_atomic(Path(args.write_station), text)
             print(f"station file: {args.write_station}")

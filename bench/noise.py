@@ -32,10 +32,10 @@ from analysis.gauss_markov import TrackResult, track
 from analysis.noise_terms import NoiseTerms, correlation_time_acf, fit_noise_terms, octave_taus
 from bench import __version__
 from bench.analyze import chain_and_site, check_complete, run_identity, window_reference
-from bench.errors import RunFileError
 from bench.runstore import RunReader, run_folder, write_analysis
-from bench.files import write_json_atomic
-from bench.names import safe_filename
+from common.errors import RunFileError
+from common.files import write_json_atomic
+from common.names import safe_filename
 from reports.calibration_file import read_calibration
 
 CHANNELS = ("gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z")
@@ -195,7 +195,7 @@ def noise_of_recording(path) -> NoiseAnalysis:
     reference, else the whole recording, which must then be static. The
     samples must be uniformly spaced: the Allan deviation knows no gaps."""
     from analysis.segmentation import find_segments
-    from bench.errors import ConfigError
+    from common.errors import ConfigError
     from bench.recording import _line_of_row, read_recording, sample_rate
 
     rec = read_recording(path, reference=False)
@@ -233,7 +233,7 @@ def noise_of_recording(path) -> NoiseAnalysis:
 def analyze_noise_recording(path, out_dir=None, dut: str = "recording") -> NoiseAnalysis:
     """``bench noise RECORDING.csv``: write ``OUT/DUT/noise.json`` (OUT
     defaults to the CSV's path without ``.csv``)."""
-    from bench.names import check_serial
+    from common.names import check_serial
 
     check_serial(dut, "DUT serial (--dut)")
     r = noise_of_recording(path)

@@ -6,7 +6,7 @@ import logging
 import sys
 from typing import Protocol
 
-from bench.errors import BenchError
+from common.errors import BenchError
 
 log = logging.getLogger("bench")
 

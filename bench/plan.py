@@ -23,10 +23,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from analysis.motion_profile import Servo, duration, plan_move, plan_rate
 from bench.attitude import aligned_axis, solve_attitude
 from bench.procedure import BOUNDS_CAP, Procedure, StepSpec
 from bench.station import StationConfig
-from drivers.sim.motion import Servo, duration, plan_move, plan_rate
 
 SETTLE_MARGIN = 30.0  # s added to the estimated move and settle time for the default timeout
 

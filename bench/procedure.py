@@ -22,10 +22,10 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from bench import units as u
-from bench.errors import ConfigError
+from common import units as u
 from bench.schema import read_axis, read_bounded, read_label, read_rotation
-from bench.yamlfile import Node, load_file
+from common.errors import ConfigError
+from common.yamlfile import Node, load_file
 
 STEP_KINDS = ("position", "rate", "wait", "prompt")
 ANALYSES = ("calibration", "noise")  # run by `bench run` at the end of a complete run

@@ -22,10 +22,11 @@ import numpy as np
 from analysis.deterministic import DYNAMIC, StepMeans, calibrate, residuals
 from analysis.earth import HEIGHT_RANGE, normal_gravity
 from analysis.segmentation import Segment, find_segments
-from bench.errors import ConfigError
-from bench.names import check_serial
+from common import units as u
+from common.errors import ConfigError
+from common.names import check_serial
 
-_D, _G0 = math.pi / 180.0, 9.80665
+_D, _G0 = u.DEGREE, u.STANDARD_GRAVITY
 COLUMNS = (
     "time_s", "gyro_x_dps", "gyro_y_dps", "gyro_z_dps", "accel_x_g", "accel_y_g", "accel_z_g",
     "ref_gyro_x_dps", "ref_gyro_y_dps", "ref_gyro_z_dps", "ref_accel_x_g", "ref_accel_y_g", "ref_accel_z_g",

@@ -23,15 +23,16 @@ import yaml
 
 from analysis.deterministic import DYNAMIC
 from analysis.segmentation import find_segments
-from bench.errors import ConfigError, RunFileError
-from bench.names import check_serial
 from bench.recording import Recording, _axis_name, check_site, gravity_warning, read_recording, sample_rate
 from bench.runstore import (ImportedRecording, ImportedStep, RunReader, file_sha256, new_run_id, read_sources,
                             write_imported_run)
+from common import units as u
+from common.errors import ConfigError, RunFileError
+from common.names import check_serial
 
 ANALYSES = ("calibration", "noise")
 DESCRIPTION = "import.yaml"
-_D = math.pi / 180.0
+_D = u.DEGREE
 
 
 def _counter(time: np.ndarray, rate_hz: float) -> np.ndarray:

@@ -23,13 +23,13 @@ from pathlib import Path
 import numpy as np
 
 from bench.assembly import Station
-from bench.clock import VirtualClock
-from bench.errors import BenchError, DeviceError
 from bench.plan import Plan, PlanStep, compile_plan
 from bench.procedure import Procedure, load_procedure
 from bench.runstore import RunReader, file_sha256, read_run_info, read_sources, require_intact
 from bench.station import parse_station
-from bench.yamlfile import load_text
+from common.clock import VirtualClock
+from common.errors import BenchError, DeviceError
+from common.yamlfile import load_text
 from drivers.imu.protocol import ImuSamples
 from drivers.imu.replay import ReplayImu
 from drivers.table.protocol import TableStates

@@ -15,11 +15,11 @@ from dataclasses import dataclass, replace
 from datetime import datetime, timezone
 from pathlib import Path
 
-from bench.errors import BenchError
 from bench.plan import Plan, compile_plan
 from bench.procedure import load_procedure
 from bench.runstore import plan_entry, read_run_info, read_sources
 from bench.station import load_station
+from common.errors import BenchError
 
 log = logging.getLogger("bench")
 

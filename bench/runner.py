@@ -14,20 +14,20 @@ from pathlib import Path
 
 from bench import __version__
 from bench.assembly import Station, build_station, clock_for
-from bench.clock import RealClock, VirtualClock
-from bench.errors import PlanRefused
 from bench.operator import Operator
 from bench.plan import Plan
 from bench.progress import Progress
 from bench.resume import ResumePoint
 from bench.runstore import RunMeta, RunWriter, new_run_id
 from bench.sequencer import RunResult, Sequencer, StopRequest
+from common.clock import RealClock, VirtualClock
+from common.errors import PlanRefused
 
 
 @dataclass(frozen=True)
 class RunOutcome:
     """``file_broken``: a write of the run file failed even in the room kept
-    for the end (bench/diskspace.py); the file holds what was on disk then,
+    for the end (common/diskspace.py); the file holds what was on disk then,
     is left open, and HDF5 must not be used again in this process."""
 
     result: RunResult

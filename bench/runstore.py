@@ -28,12 +28,14 @@ import h5py
 import numpy as np
 
 from analysis.earth import earth_rate_enu, normal_gravity
-from bench.errors import RunFileError
-from bench.diskspace import Reserve, available_bytes, megabytes, write_problem
-from bench.files import ensure_folder, fsync_directory, write_bytes_atomic
 from bench.plan import Plan, PlanStep
+from common.clock import utc_now
+from common.diskspace import Reserve, available_bytes, megabytes, write_problem
+from common.errors import RunFileError
+from common.files import ensure_folder, fsync_directory, write_bytes_atomic
 from drivers.imu.protocol import ImuSamples
 from drivers.table.protocol import TableStates
+from reports.run_results import RESULT_DOCUMENTS, RunResults, analyses_digest
 
 FORMAT = "bench-run"
 FORMAT_VERSION = 2  # the newest this software reads; a table run is written as 1, an imported recording as 2
@@ -43,10 +45,6 @@ LIVE_RETRY_S = 3.0  # how long a reader retries a live run file caught mid-write
 FLUSH_SECONDS = 5.0  # buffered data older than this is written and flushed
 log = logging.getLogger("bench")
 _STR = h5py.string_dtype()
-
-
-def utc_now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
 def new_run_id() -> str:
@@ -927,17 +925,29 @@ def read_analysis_tables(path: str | Path, name: str, imu: str) -> dict[str, np.
 
 
 def analysis_digest(path: str | Path, names) -> str:
-    """SHA-256 over the stored result documents of the analyses ``names``
-    (name, IMU, JSON text, sorted): what an acceptance record relies on
-    besides the run file. A later analysis of another name does not change it."""
-    h = hashlib.sha256()
-    for name, key in (("calibration", "calibration_json"), ("noise", "noise_json")):
-        if name not in names:
-            continue
-        for imu, attrs in sorted(read_analysis(path, name).items()):
-            h.update(f"{name}/{imu}\n".encode())
-            h.update(str(attrs.get(key, "")).encode())
-    return h.hexdigest()
+    """:func:`reports.run_results.analyses_digest` of the run's stored analyses ``names``."""
+    return analyses_digest({name: read_analysis(path, name) for name in RESULT_DOCUMENTS if name in names}, names)
+
+
+def read_run_results(path: str | Path) -> RunResults:
+    """The run and its stored analyses as the reports take them (loaded once)."""
+    info = read_run_info(path)
+    sources = read_sources(path)
+    analyses = {name: found for name in RESULT_DOCUMENTS if (found := read_analysis(path, name))}
+    tables = {name: {imu: read_analysis_tables(path, name, imu) for imu in found} for name, found in analyses.items()}
+    sums: dict[str, list[float]] = {}
+    with RunReader(path) as run:
+        site, table = run.group_attrs("site"), run.group_attrs("table")
+        for step in run.steps():
+            for imu in step.imus:
+                t = np.asarray(step.imu_column(imu, "temperature"), dtype=float)
+                t = t[np.isfinite(t)]
+                total = sums.setdefault(imu, [0.0, 0])
+                total[0], total[1] = total[0] + float(t.sum()), total[1] + len(t)
+    return RunResults(
+        path=str(Path(path).resolve()), sha256=file_sha256(path), attrs=info.attrs, imus=info.imus, site=site, table=table,
+        procedure_text=sources.procedure_files[0][1], station_text=sources.station_text, analyses=analyses, tables=tables,
+        temperatures={imu: total / n for imu, (total, n) in sums.items() if n}, folder=run_folder(path))
 
 
 def file_sha256(path: str | Path) -> str:

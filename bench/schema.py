@@ -10,9 +10,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from analysis.kinematics import axis_vector
-from bench.names import label_problem, serial_problem
-from bench.units import ANGLE, Dim, parse_quantity
-from bench.yamlfile import Node
+from common.names import label_problem, serial_problem
+from common.units import ANGLE, Dim, parse_quantity
+from common.yamlfile import Node
 
 AXIS_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z", "x", "y", "z")
 
@@ -78,7 +78,7 @@ IDENTIFIER_RULE = f"1 to {IDENTIFIER_MAX} characters: letters, digits, '_' and '
 
 
 def read_label(node: Node, what: str) -> str:
-    """A display name (procedure, station): bench.names' label rule, errors at the file's line."""
+    """A display name (procedure, station): common.names' label rule, errors at the file's line."""
     text = node.text()
     problem = label_problem(text)
     if problem:
@@ -87,7 +87,7 @@ def read_label(node: Node, what: str) -> str:
 
 
 def read_serial(node: Node, what: str) -> str:
-    """A DUT serial, which names files and folders: bench.names' serial rule."""
+    """A DUT serial, which names files and folders: common.names' serial rule."""
     text = node.text()
     problem = serial_problem(text)
     if problem:

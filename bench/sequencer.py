@@ -21,11 +21,12 @@ import numpy as np
 
 from analysis.kinematics import wrap_angle
 from bench.assembly import Station
-from bench.errors import BenchError, DeviceError, StepTimeout
 from bench.operator import Operator, OperatorCancelled
 from bench.plan import Plan, PlanStep
 from bench.progress import Progress
 from bench.runstore import RunWriter, RunWriteError, StepWriter
+from common.errors import BenchError, DeviceError, StepTimeout
+from drivers.features import DescribesFaults
 from drivers.table.protocol import FAULT_FLAGS, AxisFlag, TableStates
 
 log = logging.getLogger("bench")
@@ -258,8 +259,8 @@ class Sequencer:
         if faults is not None and faults.any():
             row, axis = map(int, np.argwhere(faults)[0])
             names = "|".join(f.name for f in AxisFlag if f & int(faults[row, axis]))
-            describe = getattr(self.station.table, "describe_fault", None)
-            detail = f" ({describe(axis)})" if describe else ""
+            table = self.station.table
+            detail = f" ({table.describe_fault(axis)})" if isinstance(table, DescribesFaults) else ""
             raise DeviceError(f"table axis {self.axis_names[axis]} reports {names}{detail} at t = {states.time[row]:.3f} s")
         return states
 

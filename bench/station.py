@@ -13,7 +13,7 @@ from __future__ import annotations
 import datetime
 import hashlib
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -23,13 +23,14 @@ from scipy.spatial.transform import Rotation
 from analysis.earth import HEIGHT_RANGE, Site
 from analysis.error_model import ImuErrorModel, Stochastic
 from analysis.kinematics import AxisChain
-from bench import units as u
+from common import units as u
 from bench.schema import (
     read_axis, read_bounded, read_identifier, read_label, read_matrix, read_rotation, read_serial, read_triple,
 )
-from bench.yamlfile import Node, load_file, load_text
+from common.yamlfile import Node, load_file, load_text
 from drivers.imu.stim300 import Stim300Link
 from drivers.imu.stim300_format import ACCEL_LSB, IDENTIFIERS, layout
+from drivers.table.config import AxisConfig, ServoConfig, TableConfig
 from drivers.table.modbus import ModbusLink
 from drivers.table.modbus_map import WORD_ORDERS
 
@@ -49,49 +50,6 @@ SERVO_FREQUENCY_RANGE = (0.1, 200.0)  # Hz
 MAX_LEVER_ARM = 2.0  # m, per component: the IMU sits on the table's platform
 TEMPERATURE_RANGE = (-60.0, 150.0)  # degC
 MAX_CORRELATION_TIME = 1e6  # s
-
-
-@dataclass(frozen=True)
-class AxisConfig:
-    """One table axis. ``range`` is None for a continuous axis (slip ring),
-    else (min, max) in rad. Limits in rad/s and rad/s^2."""
-
-    name: str
-    axis: tuple[float, float, float]
-    range: tuple[float, float] | None
-    rate_limit: float
-    acceleration_limit: float
-
-    @property
-    def continuous(self) -> bool:
-        return self.range is None
-
-
-@dataclass(frozen=True)
-class ServoConfig:
-    """Simulated closed-loop axis dynamics: natural frequency Hz, damping ratio."""
-
-    frequency_hz: float = 8.0
-    damping: float = 0.6
-
-
-@dataclass(frozen=True)
-class TableConfig:
-    backend: str
-    axes: tuple[AxisConfig, ...]
-    state_rate_hz: float
-    in_position_window: float  # rad, the table's own IN_POSITION band
-    at_rate_window: float  # rad/s, the table's own AT_RATE band
-    servo: ServoConfig = field(default_factory=ServoConfig)
-    model: str = ""
-    link: ModbusLink | None = None  # the modbus backend's connection
-
-    @property
-    def axis_names(self) -> tuple[str, ...]:
-        return tuple(a.name for a in self.axes)
-
-    def axis(self, name: str) -> AxisConfig:
-        return self.axes[self.axis_names.index(name)]
 
 
 @dataclass(frozen=True, eq=False)

@@ -16,7 +16,7 @@ rule: the value's uncertainty band straddles a limit) or ``not measured``
 
 Only ``pass`` and ``not evaluated`` leave the command's exit code 0.
 :func:`evaluate` is pure given the run's stored analyses; storing and
-verifying records is :mod:`reports.records`.
+verifying records is :mod:`bench.records`.
 """
 
 from __future__ import annotations
@@ -24,15 +24,14 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 import yaml
 
-from bench import __version__
-from bench.errors import RunFileError
-from bench.runstore import analysis_digest, file_sha256, read_analysis, read_run_info, read_sources, utc_now
+from common.clock import utc_now
+from common.errors import RunFileError
 from reports.limits import CALIBRATION, NOISE, TUR_WARNING, Limit, Limits
+from reports.run_results import RunResults, analyses_digest
 
 FORMAT, VERSION = "bench-acceptance", 2
 ANALYSES = (CALIBRATION, NOISE)
@@ -206,28 +205,27 @@ def _noise_values(doc: dict) -> dict[str, tuple[float | None, float | None, str]
     return out
 
 
-def measurements_of_run(path) -> dict[str, dict[str, tuple[float | None, float | None, str]]]:
+def measurements_of_run(run: RunResults) -> dict[str, dict[str, tuple[float | None, float | None, str]]]:
     """{imu: {measurement name: (value SI or None, sigma SI or None, note)}} from the run's stored analyses."""
     out: dict[str, dict] = {}
-    for imu, attrs in read_analysis(path, CALIBRATION).items():
+    for imu, attrs in run.analyses.get(CALIBRATION, {}).items():
         out.setdefault(imu, {}).update(_calibration_values(json.loads(attrs["calibration_json"]), attrs))
-    for imu, attrs in read_analysis(path, NOISE).items():
+    for imu, attrs in run.analyses.get(NOISE, {}).items():
         out.setdefault(imu, {}).update(_noise_values(json.loads(attrs["noise_json"])))
     return out
 
 
-def declared_analyses(path) -> tuple[str, ...]:
+def declared_analyses(run: RunResults) -> tuple[str, ...]:
     """The analyses the run's procedure declares (its ``analyses:`` list). A
     stored procedure that cannot be read is refused: guessing "none" could
     turn a missing analysis into a pass."""
-    text = read_sources(path).procedure_files[0][1]
     try:
-        doc = yaml.safe_load(text)
+        doc = yaml.safe_load(run.procedure_text)
     except yaml.YAMLError:
         doc = None
     names = doc.get("analyses", ()) if isinstance(doc, dict) else None
     if not isinstance(names, (list, tuple)) or not all(isinstance(n, str) for n in names):
-        raise RunFileError(f"{path}: the stored procedure's analyses cannot be read; the run cannot be evaluated")
+        raise RunFileError(f"{run.path}: the stored procedure's analyses cannot be read; the run cannot be evaluated")
     return tuple(n for n in names if n in ANALYSES)
 
 
@@ -315,26 +313,26 @@ def worst(outcomes) -> str:
     return next((o for o in SEVERITY if o in outcomes), "not evaluated")
 
 
-def evaluate(path, limits: Limits, operator: str | None = None, record_id: str = "", previous_record_id: str | None = None,
-             ) -> AcceptanceRecord:
-    """Evaluate a stored run's analyses against ``limits`` under their decision rule."""
-    info = read_run_info(path)
-    a = info.attrs
-    stopped = stop_outcome(info.status, str(a["abort_reason"]), a.get("stopped_by"))
-    measured = measurements_of_run(path) if not stopped else {}
-    present = {name for name in ANALYSES if read_analysis(path, name)} if not stopped else set()
-    expected = set(declared_analyses(path)) | present
+def evaluate(run: RunResults, limits: Limits, software_version: str, operator: str | None = None, record_id: str = "",
+             previous_record_id: str | None = None) -> AcceptanceRecord:
+    """Evaluate a stored run's analyses against ``limits`` under their decision
+    rule; ``software_version`` is the evaluating software's, for the record."""
+    a = run.attrs
+    stopped = stop_outcome(run.status, str(a["abort_reason"]), a.get("stopped_by"))
+    measured = measurements_of_run(run) if not stopped else {}
+    present = {name for name in ANALYSES if run.analyses.get(name)} if not stopped else set()
+    expected = set(declared_analyses(run)) | present
     duts = []
     for imu, serial in json.loads(a["dut_serials"]).items():
         values = measured.get(imu, {})
         rows = [_row(limit, values.get(limit.name, (None, None, "")), limits, stopped, expected, present) for limit in limits.limits]
         outcome, reasons = _dut_outcome(rows, limits, stopped, str(a["abort_reason"]), expected, present)
-        duts.append(DutAcceptance(imu, serial, str(info.imus.get(imu, {}).get("model", "")), outcome, reasons, tuple(rows)))
+        duts.append(DutAcceptance(imu, serial, str(run.imus.get(imu, {}).get("model", "")), outcome, reasons, tuple(rows)))
     batch = worst(d.outcome for d in duts)
     return AcceptanceRecord(
-        FORMAT, VERSION, record_id, previous_record_id, batch, limits.rule.to_json(), a["run_id"], info.shown_status,
-        str(a["abort_reason"]), str(Path(path).resolve()), file_sha256(path), tuple(sorted(present)), analysis_digest(path, present),
+        FORMAT, VERSION, record_id, previous_record_id, batch, limits.rule.to_json(), a["run_id"], run.shown_status,
+        str(a["abort_reason"]), run.path, run.sha256, tuple(sorted(present)), analyses_digest(run.analyses, present),
         operator if operator is not None else a["operator"], a["station_name"], a["station_sha256"], a["procedure_name"],
-        a["procedure_sha256"], limits.name, limits.model, limits.path, limits.sha256, limits.text, __version__,
+        a["procedure_sha256"], limits.name, limits.model, limits.path, limits.sha256, limits.text, software_version,
         a["started_utc"], a["ended_utc"], utc_now(), tuple(duts),
     )

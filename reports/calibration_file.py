@@ -22,7 +22,7 @@ bias of session ``sessions[k]`` minus it (:mod:`analysis.calibration`).
 docs/calibration.md has the details.
 
 :func:`write_calibration` writes ``calibration.json`` and ``calibration.h``
-together, each atomically (:mod:`bench.files`).
+together, each atomically (:mod:`common.files`).
 """
 
 from __future__ import annotations
@@ -36,8 +36,9 @@ import numpy as np
 
 from analysis.deterministic import Calibration
 from analysis.error_model import ImuErrorModel
-from bench.files import json_text, write_json_atomic, write_text_atomic
-from bench.names import safe_filename
+from common import units as u
+from common.files import json_text, write_json_atomic, write_text_atomic
+from common.names import safe_filename
 
 FORMAT, VERSION = "bench-calibration", 1
 MODEL = "output = K @ true + bias (+ G @ specific_force for the gyroscope)"
@@ -105,7 +106,7 @@ def session_notes(doc: dict) -> list[str]:
     last = sessions["sessions"][-1]
     notes = [f"the run was recorded in {len(sessions['sessions'])} sessions (resumed): each session has its own biases "
              f"(the IMU may have been switched off and on); the biases given are session {last}'s"]
-    for key, unit, factor in (("accelerometer", "mg", 1e3 / 9.80665), ("gyroscope", "deg/s", 180.0 / np.pi)):
+    for key, unit, factor in (("accelerometer", "mg", 1e3 / u.STANDARD_GRAVITY), ("gyroscope", "deg/s", 1.0 / u.DEGREE)):
         for session, values, sigmas in zip(sessions["sessions"], sessions.get(key, {}).get("bias_offset", []),
                                            sessions.get(key, {}).get("bias_offset_sigma", [])):
             moved = [f"{axis} {v * factor:+.4g} ± {e * factor:.2g} {unit}" for axis, v, e in zip("xyz", values, sigmas)

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
 from analysis.deterministic import Calibration, Residuals
+from common import units as u
 from reports.calibration_file import session_document, session_notes
 
-_D, _G0 = math.pi / 180.0, 9.80665
+_D, _G0 = u.DEGREE, u.STANDARD_GRAVITY
 _AXES = "xyz"
 
 

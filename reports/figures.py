@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import io
-import math
 
 import matplotlib
 
@@ -11,8 +10,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from common import units as u  # noqa: E402
 
-_D, _G0 = math.pi / 180.0, 9.80665
+
+_D, _G0 = u.DEGREE, u.STANDARD_GRAVITY
 _COLORS = ("tab:red", "tab:green", "tab:blue")
 _TRIADS = {"accel": ("accelerometer", 1e3 / _G0, "mg"), "gyro": ("gyroscope", 1 / _D, "deg/s")}
 

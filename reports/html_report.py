@@ -20,14 +20,14 @@ import numpy as np
 import yaml
 
 from analysis.error_model import compensate
-from bench import units as u
-from bench.files import write_text_atomic
-from bench.names import safe_filename
-from bench.runstore import RunReader, read_analysis, read_analysis_tables, read_sources, run_folder
+from common import units as u
+from common.files import write_text_atomic
+from common.names import safe_filename
 from reports import figures
 from reports.acceptance import AcceptanceRecord
 from reports.calibration_file import model_from_document, session_notes
 from reports.noise_summary import LEGEND as NOISE_LEGEND, cell_text
+from reports.run_results import RunResults
 
 _DEFAULT_UNITS = {  # group -> display unit when the limits name none
     "accel.bias": "mg", "gyro.bias": "deg/h", "accel.scale_factor": "ppm", "gyro.scale_factor": "ppm",
@@ -100,12 +100,12 @@ def _calibration_table(doc: dict, units: dict) -> list[dict]:
     return out
 
 
-def _calibration_section(path, imu: str, serial: str, units: dict) -> dict:
-    attrs = read_analysis(path, "calibration").get(imu)
+def _calibration_section(run: RunResults, imu: str, serial: str, units: dict) -> dict:
+    attrs = run.analyses.get("calibration", {}).get(imu)
     if not attrs:
         return {}
     doc = json.loads(attrs["calibration_json"])
-    tables = read_analysis_tables(path, "calibration", imu)
+    tables = run.tables["calibration"][imu]
     a, g = doc["accelerometer"], doc["gyroscope"]
     model = model_from_document(doc)
     omega, force = compensate(model, tables["gyro"], tables["accel"])
@@ -115,7 +115,7 @@ def _calibration_section(path, imu: str, serial: str, units: dict) -> dict:
         {"title": "Gyroscope (SI)", "text": _matrix_text("K_g", g["matrix"]) + "\n" + f"b_g = {np.round(np.asarray(g['bias']), 12).tolist()} rad/s\n"
          + _matrix_text("G (rad/s per m/s^2)", model.g_sensitivity)},
     ]
-    folder = run_folder(path) / safe_filename(serial)
+    folder = run.folder / safe_filename(serial)
     header = folder / "calibration.h"
     return {
         "calibration_table": _calibration_table(doc, units),
@@ -128,14 +128,14 @@ def _calibration_section(path, imu: str, serial: str, units: dict) -> dict:
     }
 
 
-def _noise_section(path, imu: str) -> dict:
-    attrs = read_analysis(path, "noise").get(imu)
+def _noise_section(run: RunResults, imu: str) -> dict:
+    attrs = run.analyses.get("noise", {}).get(imu)
     if not attrs:
         return {}
     doc = json.loads(attrs["noise_json"])
     if doc.get("version", 1) < 2:  # terms as bare numbers, sigmas that did not hold: not shown as results
         return {"noise_note": "The stored noise analysis was made by an older version; run bench noise RUN.h5 again."}
-    tables = read_analysis_tables(path, "noise", imu)
+    tables = run.tables["noise"][imu]
     channels = doc["channels"]
     tables_out = []
     for triad, title in (("gyro", "Gyroscopes"), ("accel", "Accelerometers")):
@@ -157,32 +157,21 @@ def _noise_section(path, imu: str) -> dict:
     return {"noise": tables_out, "noise_images": images, "noise_legend": NOISE_LEGEND}
 
 
-def _conditions(path) -> dict:
+def _conditions(run: RunResults) -> dict:
     """What the run file tells of the bench and the DUTs' conditions: the site,
     the table model, each IMU's model and mean reported temperature (the only
     ambient reading a run holds), and the station file's equipment list."""
-    with RunReader(path) as run:
-        site = run.group_attrs("site")
-        started = str(run.attrs.get("started_utc", ""))
-        table_model = str(run.group_attrs("table").get("model", ""))
-        imus = {name: {k: run.group_attrs(f"imus/{name}").get(k, "") for k in ("model", "backend", "sample_rate_hz")}
-                for name in run.imu_names}
-        sums: dict[str, list[float]] = {}
-        for step in run.steps():
-            for imu in step.imus:
-                t = np.asarray(step.imu_column(imu, "temperature"), dtype=float)
-                t = t[np.isfinite(t)]
-                s = sums.setdefault(imu, [0.0, 0])
-                s[0], s[1] = s[0] + float(t.sum()), s[1] + len(t)
-    for imu, (total, n) in sums.items():
-        if n and imu in imus:
-            imus[imu]["temperature_degC"] = total / n
-    equipment, ambient = _station_extras(read_sources(path).station_text, started)
+    site = run.site
+    imus = {name: {k: attrs.get(k, "") for k in ("model", "backend", "sample_rate_hz")} for name, attrs in run.imus.items()}
+    for imu, mean in run.temperatures.items():
+        if imu in imus:
+            imus[imu]["temperature_degC"] = mean
+    equipment, ambient = _station_extras(run.station_text, str(run.attrs.get("started_utc", "")))
     return {
         "site": None if site.get("known", True) is False else {  # an imported recording's site may not be given
             "latitude_deg": math.degrees(float(site["latitude_rad"])), "height_m": float(site["height_m"]),
             "gravity_m_s2": float(site["gravity_m_s2"])},
-        "table_model": table_model, "imus": imus, "equipment": equipment, "ambient": ambient,
+        "table_model": str(run.table.get("model", "")), "imus": imus, "equipment": equipment, "ambient": ambient,
     }
 
 
@@ -205,21 +194,21 @@ def _station_extras(station_text: str, on: str) -> tuple[list[dict], dict]:
     return equipment, {str(k): str(v) for k, v in ambient.items()}
 
 
-def render(path, record: AcceptanceRecord) -> str:
-    """The HTML certificate of ``record`` (of the run at ``path``)."""
+def render(run: RunResults, record: AcceptanceRecord) -> str:
+    """The HTML certificate of ``record`` (of ``run``)."""
     env = jinja2.Environment(loader=jinja2.PackageLoader("reports", "templates"), autoescape=True,
                              undefined=jinja2.StrictUndefined)
     units = _units(record)
-    sections = {d.imu: {**_calibration_section(path, d.imu, d.serial, units), **_noise_section(path, d.imu)}
+    sections = {d.imu: {**_calibration_section(run, d.imu, d.serial, units), **_noise_section(run, d.imu)}
                 for d in record.duts}
     return env.get_template("report.html.j2").render(record=record, sections=sections, fmt=_fmt,
-                                                     conditions=_conditions(path))
+                                                     conditions=_conditions(run))
 
 
-def write_report(path, record: AcceptanceRecord, out_dir: Path, record_copy: Path | None = None) -> Path:
+def write_report(run: RunResults, record: AcceptanceRecord, out_dir: Path, record_copy: Path | None = None) -> Path:
     """Render the record's certificate to ``out_dir/report.html`` (the current
     one) and, if given, to ``record_copy`` (kept with the record)."""
-    html = render(path, record)
+    html = render(run, record)
     if record_copy is not None:
         write_text_atomic(record_copy, html)
     return write_text_atomic(Path(out_dir) / "report.html", html)

@@ -36,9 +36,9 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from bench import units as u
-from bench.names import label_problem
-from bench.yamlfile import Node, load_file
+from common import units as u
+from common.names import label_problem
+from common.yamlfile import Node, load_file
 
 COMPARES = ("GELE", "GTLT", "LE", "LT", "GE", "GT", "EQT")
 _AXES = ("x", "y", "z")

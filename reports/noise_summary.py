@@ -11,9 +11,10 @@ from __future__ import annotations
 import math
 
 from analysis.noise_terms import ESTIMATED, NOT_FOUND, NoiseTerms, Term
+from common import units as u
 
-_DEG = 180.0 / math.pi
-_UG = 1.0 / 9.80665e-6
+_DEG = 1.0 / u.DEGREE
+_UG = 1.0 / (u.STANDARD_GRAVITY * 1e-6)
 
 # channel kind -> summary name -> (SI term, factor from SI, unit)
 _UNITS = {

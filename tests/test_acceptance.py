@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from bench.errors import BenchError, ConfigError
+from common.errors import BenchError, ConfigError
 from reports.limits import Limit, load_limits
 from tests.conftest import BUILTIN_STATION, PROCEDURES, ROOT
 
@@ -152,14 +152,16 @@ def test_the_operator_cancelling_at_the_first_prompt_gives_an_aborted_record(wri
     from bench.procedure import load_procedure
     from bench.runner import run_plan
     from bench.station import load_station
+    from bench import __version__
+    from bench.records import store_record
+    from bench.runstore import read_run_results
     from reports.acceptance import evaluate
-    from reports.records import store_record
 
     proc = write("p.yaml", "procedure: p\nsteps:\n  - prompt: {message: Mount the DUT}\n  - position: {attitude: {up: +z}, record: 1 s}\n")
     plan = compile_plan(load_procedure(proc), load_station())
     outcome = run_plan(plan, tmp_path, TerminalOperator(io.StringIO("q\n")), seed=1)
     assert outcome.result.status == "aborted" and "cancelled" in outcome.result.reason and outcome.result.table_stopped
-    record = evaluate(outcome.path, load_limits(LIMITS / "tactical-mems.yaml"), record_id="r1")
+    record = evaluate(read_run_results(outcome.path), load_limits(LIMITS / "tactical-mems.yaml"), __version__, record_id="r1")
     stored = store_record(record, outcome.path)
     doc = json.loads(stored.read_text())
     assert doc["outcome"] == "aborted" and doc["run_status"] == "aborted" and doc["duts"][0]["outcome"] == "aborted"

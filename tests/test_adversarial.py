@@ -801,7 +801,7 @@ def _full_run_kept(c: Ctx, shown: str) -> None:
 def copy_record(c: Ctx, point_at_copy: bool = False) -> Path:
     """The fixture run with its acceptance record, copied into t; with ``point_at_copy`` the record
     names the copy as its run file (resealed, as if it had been made here)."""
-    from reports.records import seal_digest
+    from bench.records import seal_digest
 
     run = c.copy_run("reported")
     shutil.copytree(c.fixtures["reported"].with_suffix(""), c.t / "run")
@@ -817,7 +817,7 @@ def copy_record(c: Ctx, point_at_copy: bool = False) -> Path:
 
 def edit_record(change: Callable[[dict], None], reseal: bool = False) -> Callable[[Ctx], None]:
     def setup(c: Ctx) -> None:
-        from reports.records import seal_digest
+        from bench.records import seal_digest
 
         record = copy_record(c)
         doc = json.loads(record.read_text())
@@ -1223,7 +1223,7 @@ def fixtures(tmp_path_factory) -> Iterator[dict]:
     buffer = io.StringIO()
     write_recording(buffer, *(c[::10] for c in columns))
     made["csv"] = buffer.getvalue()
-    from drivers.sim.virtual_bench import VirtualBench, VirtualBenchOptions
+    from bench.virtual_bench import VirtualBench, VirtualBenchOptions
 
     with VirtualBench(load_station(), VirtualBenchOptions(port=0, link_dir=str(folder / "links"))) as made["virtual"]:
         yield made

@@ -14,9 +14,9 @@ import pytest
 from analysis.deterministic import calibrate
 from analysis.segmentation import find_segments
 from bench.analyze import analyze_run, run_recording, run_step_means
-from bench.errors import BenchError, ConfigError
 from bench.recording import COLUMNS, analyze_recording, read_recording, step_means, write_recording
 from bench.runstore import read_analysis, read_analysis_tables
+from common.errors import BenchError, ConfigError
 from reports.calibration_file import read_calibration
 from tests.conftest import ROOT
 from tests.test_calibration import D, G0, simulate_unit
@@ -169,7 +169,7 @@ def test_segmentation_ignores_ramps_and_trims_settling():
 
 def test_every_dut_of_a_multi_imu_run_gets_its_calibration(tmp_path):
     from bench.station import parse_station
-    from bench.yamlfile import load_text
+    from common.yamlfile import load_text
     from tests.test_calibration import BUILTIN_STATION
     from tests.test_run import TWO_IMUS
 
@@ -254,7 +254,7 @@ def test_an_interrupted_run_is_refused_before_anything_is_written(calibration_ru
 
 
 def test_a_hostile_serial_in_a_run_file_stays_inside_the_output_folder(calibration_run, tmp_path, capsys):
-    from bench.names import safe_filename
+    from common.names import safe_filename
 
     copy = copy_with(calibration_run, tmp_path, dut_serials=json.dumps({"imu1": "../../../x"}))
     out = tmp_path / "a" / "b" / "out"

@@ -102,7 +102,7 @@ def test_missing_serial_port(tmp_path, capsys):
     """The IMU's port does not exist: nothing connects, no run file, the table is not moved
     (its Modbus server is not there either, so the first error is the table's: then the port's)."""
     from bench.station import load_station
-    from drivers.sim.virtual_bench import VirtualBench, VirtualBenchOptions
+    from bench.virtual_bench import VirtualBench, VirtualBenchOptions
 
     with VirtualBench(load_station(), VirtualBenchOptions(port=0)) as vb:
         text = vb.station_text().replace(vb.emitters["imu1"].path, "/dev/ttyUSB-not-there")

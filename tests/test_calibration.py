@@ -14,7 +14,7 @@ from bench.plan import compile_plan
 from bench.procedure import load_procedure
 from bench.runner import run_plan
 from bench.station import parse_station
-from bench.yamlfile import load_text
+from common.yamlfile import load_text
 from tests.conftest import BUILTIN_STATION, PROCEDURES
 
 D, G0 = math.pi / 180, 9.80665

@@ -17,8 +17,8 @@ from pathlib import Path
 import h5py
 import pytest
 
-from bench.errors import DeviceError
 from bench.runstore import check_run
+from common.errors import DeviceError
 from tests.benchmarks.kill_safety import PROCEDURE, SEED, differences, step_data
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -144,7 +144,7 @@ def test_a_failed_flush_is_retried_in_the_reserve_and_the_run_stops_with_its_cau
     """In-process, without root: HDF5's flush fails once (h5py raises
     RuntimeError with the errno in its text)."""
     from bench.assembly import build_station
-    from bench.clock import VirtualClock
+    from common.clock import VirtualClock
     from bench.operator import AutoOperator
     from bench.plan import compile_plan
     from bench.procedure import load_procedure
@@ -177,7 +177,7 @@ def test_a_failed_flush_is_retried_in_the_reserve_and_the_run_stops_with_its_cau
 def test_a_device_error_still_ends_the_run_as_before(tmp_path, write):
     """The reserve and the room checks change nothing for a run that does not fill its disk."""
     from bench.assembly import build_station
-    from bench.clock import VirtualClock
+    from common.clock import VirtualClock
     from bench.operator import AutoOperator
     from bench.plan import compile_plan
     from bench.procedure import load_procedure

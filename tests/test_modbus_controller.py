@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from bench.assembly import build_station
-from bench.clock import VirtualClock
 from bench.station import load_station, parse_station
-from bench.yamlfile import load_text
+from common.clock import VirtualClock
+from common.yamlfile import load_text
 from drivers.sim.modbus_server import TableController
 from drivers.table import modbus_map as mm
 from drivers.table.protocol import AxisFlag

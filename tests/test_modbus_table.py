@@ -18,11 +18,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.clock import RealClock
-from bench.errors import DeviceError
 from bench.station import parse_station
-from bench.yamlfile import load_text
-from drivers.sim.virtual_bench import VirtualBench, VirtualBenchOptions
+from bench.virtual_bench import VirtualBench, VirtualBenchOptions
+from common.clock import RealClock
+from common.errors import DeviceError
+from common.yamlfile import load_text
 from drivers.table import modbus_map as mm
 from drivers.table.modbus import ModbusLink, ModbusTable, reply_problem
 from drivers.table.protocol import AxisFlag
@@ -241,7 +241,7 @@ SHIPPED = Path(__file__).resolve().parent.parent / "stations" / "virtual-bench.y
      "    transport: rtu\n    device: /dev/ttyUSB1\n    unit: 0\n", r"table.modbus.unit: expected a value of at least 1, got 0"),
 ])
 def test_station_link_numbers_are_checked(find, replace_with, message):
-    from bench.errors import ConfigError
+    from common.errors import ConfigError
 
     text = SHIPPED.read_text()
     assert find in text

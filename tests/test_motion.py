@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from drivers.sim.motion import AxisMotion, Servo, duration, plan_move, plan_rate
+from analysis.motion_profile import Servo, duration, plan_move, plan_rate
+from drivers.sim.motion import AxisMotion
 
 
 def integrate(x0, v0, pieces):

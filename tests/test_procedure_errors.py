@@ -2,8 +2,8 @@
 
 import pytest
 
-from bench.errors import ConfigError
 from bench.procedure import load_procedure
+from common.errors import ConfigError
 
 GOOD_HEAD = "procedure: p\nsteps:\n"
 

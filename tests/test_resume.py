@@ -16,14 +16,14 @@ import h5py
 import pytest
 
 from bench.assembly import build_station
-from bench.clock import VirtualClock
-from bench.errors import DeviceError
 from bench.operator import AutoOperator
 from bench.plan import compile_plan
 from bench.procedure import load_procedure
 from bench.resume import resume_point
 from bench.runner import run_plan
 from bench.station import load_station
+from common.clock import VirtualClock
+from common.errors import DeviceError
 from tests.test_run import SHORT, interrupt_on_read
 
 
@@ -141,7 +141,7 @@ def test_a_resumed_hardware_run_keeps_the_time_between_its_sessions(station, wri
     import time
 
     from bench.operator import OperatorCancelled
-    from drivers.sim.virtual_bench import VirtualBench, VirtualBenchOptions
+    from bench.virtual_bench import VirtualBench, VirtualBenchOptions
 
     class Cancels:
         def confirm(self, message: str) -> None:

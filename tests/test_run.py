@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 
 from bench.assembly import build_station
-from bench.clock import VirtualClock
-from bench.errors import DeviceError
 from bench.operator import AutoOperator
 from bench.plan import compile_plan
 from bench.procedure import load_procedure
 from bench.runner import run_plan
 from bench.runstore import read_run_info, read_step
 from bench.station import load_station
+from common.clock import VirtualClock
+from common.errors import DeviceError
 from tests.conftest import ONE_AXIS, PROCEDURES, with_axes
 
 SHORT = """

@@ -8,13 +8,13 @@ import h5py
 import numpy as np
 import pytest
 
-from bench.errors import RunFileError
 from bench.operator import AutoOperator
 from bench.plan import compile_plan
 from bench.procedure import load_procedure
 from bench.runner import run_plan
 from bench.runstore import FORMAT_VERSION, TABLE_RUN_VERSION, open_run, read_run_info
 from bench.station import load_station
+from common.errors import RunFileError
 
 PROC = "procedure: tiny\nsteps:\n  - position: {attitude: {up: +z}, record: 1 s}\n  - wait: 0.5 s\n"
 

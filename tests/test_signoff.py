@@ -10,8 +10,8 @@ import h5py
 import pytest
 
 from bench.cli import main
-from bench.errors import ConfigError
 from bench.runstore import file_sha256
+from common.errors import ConfigError
 from reports.limits import DecisionRule, Limit, load_limits
 from tests.conftest import PROCEDURES, ROOT
 
@@ -367,7 +367,8 @@ def test_who_stopped_a_run_is_stored_and_decides_aborted_or_incomplete(tmp_path)
     from bench.plan import compile_plan
     from bench.procedure import load_procedure
     from bench.runner import run_plan
-    from bench.runstore import read_run_info
+    from bench import __version__
+    from bench.runstore import read_run_info, read_run_results
     from bench.station import load_station
     from reports.acceptance import evaluate, stop_outcome
 
@@ -375,7 +376,7 @@ def test_who_stopped_a_run_is_stored_and_decides_aborted_or_incomplete(tmp_path)
     proc.write_text("procedure: p\nsteps:\n  - prompt: {message: Mount the DUT}\n  - position: {attitude: {up: +z}, record: 1 s}\n")
     outcome = run_plan(compile_plan(load_procedure(proc), load_station()), tmp_path, TerminalOperator(io.StringIO("q\n")), seed=1)
     assert read_run_info(outcome.path).attrs["stopped_by"] == "operator"
-    assert evaluate(outcome.path, load_limits(LIMITS / "tactical-mems.yaml")).outcome == "aborted"
+    assert evaluate(read_run_results(outcome.path), load_limits(LIMITS / "tactical-mems.yaml"), __version__).outcome == "aborted"
     # the stored word wins over the reason's wording; old files without it are judged by the wording
     assert stop_outcome("aborted", "interrupted by the operator (Ctrl-C)", "fault") == "incomplete"
     assert stop_outcome("aborted", "DeviceError: table axis outer reports FAULT", "operator") == "aborted"

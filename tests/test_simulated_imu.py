@@ -12,8 +12,8 @@ from scipy.spatial.transform import Rotation
 
 from analysis.error_model import compensate
 from bench.assembly import build_station
-from bench.clock import VirtualClock
 from bench.station import load_station
+from common.clock import VirtualClock
 
 D = math.pi / 180
 G0 = 9.80665

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from bench.assembly import build_station
-from bench.clock import VirtualClock
-from bench.errors import DeviceError
 from bench.station import load_station
+from common.clock import VirtualClock
+from common.errors import DeviceError
 from drivers.table.protocol import AxisFlag, RateTable
 
 

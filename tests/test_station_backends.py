@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import pytest
 
-from bench.errors import ConfigError
 from bench.station import load_station, parse_station
-from bench.yamlfile import load_text
-from drivers.sim.virtual_bench import VirtualBench, VirtualBenchOptions
+from bench.virtual_bench import VirtualBench, VirtualBenchOptions
+from common.errors import ConfigError
+from common.yamlfile import load_text
 from tests.conftest import ROOT
 
 SHIPPED = ROOT / "stations" / "virtual-bench.yaml"

@@ -3,8 +3,8 @@ name, each error with file, line and field."""
 
 import pytest
 
-from bench.errors import ConfigError
 from bench.station import load_station
+from common.errors import ConfigError
 from tests.conftest import BUILTIN_STATION
 
 

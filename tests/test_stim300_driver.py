@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from bench.assembly import build_station
-from bench.clock import RealClock
-from bench.errors import DeviceError
+from common.clock import RealClock
+from common.errors import DeviceError
 from drivers.imu import stim300_format as f
 from drivers.imu.stim300 import Stim300, Stim300Link
 from drivers.sim.stim300_emitter import Stim300Emitter

@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from bench import units as u
+from common import units as u
 
 
 @pytest.mark.parametrize(

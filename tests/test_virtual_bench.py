@@ -14,15 +14,15 @@ import h5py
 import numpy as np
 import pytest
 
-from bench.errors import BenchError, DeviceError
 from bench.operator import AutoOperator
 from bench.plan import compile_plan
 from bench.procedure import load_procedure
 from bench.runner import run_plan
 from bench.runstore import RunReader
 from bench.station import load_station, parse_station
-from bench.yamlfile import load_text
-from drivers.sim.virtual_bench import VirtualBench, VirtualBenchOptions
+from bench.virtual_bench import VirtualBench, VirtualBenchOptions
+from common.errors import BenchError, DeviceError
+from common.yamlfile import load_text
 
 PROCEDURE = """
 procedure: fault-check
@@ -151,7 +151,7 @@ def own_folder(tmp_path, monkeypatch):
 def test_the_shipped_station_finds_the_users_own_bench(station, own_folder):
     """stations/virtual-bench.yaml names no port or pty: `virtual-bench` resolves, when the drivers connect,
     to the bench this user runs (any free port), and to nothing when it does not run."""
-    from bench.clock import RealClock
+    from common.clock import RealClock
     from drivers.imu.stim300 import Stim300
     from drivers.table.modbus import ModbusTable
 

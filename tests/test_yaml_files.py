@@ -1,5 +1,5 @@
 """Broken and hostile YAML files (procedure, station, limits all load through
-bench/yamlfile.py): a clear error naming the file and the line, never a
+common/yamlfile.py): a clear error naming the file and the line, never a
 traceback, a hang or unbounded memory."""
 
 import os
@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from bench import yamlfile
-from bench.errors import ConfigError
+from common import yamlfile
 from bench.procedure import load_procedure
 from bench.station import load_station
+from common.errors import ConfigError
 from tests.conftest import BUILTIN_STATION
 
 GOOD = "procedure: p\nsteps:\n  - wait: 1 s\n"

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.errors import DeviceError
+from common.errors import DeviceError
 from drivers.imu.protocol import ImuSamples
 
 GRACE = 0.5  # s past the recording's end before asking for more is an error

@@ -57,6 +57,10 @@ class SimulatedImu:
         self._next = 0  # index of the next sample to deliver
         self.truth_bias: list[np.ndarray] | None = None  # set to [] to keep the true Gauss-Markov biases (n, 6)
 
+    def apply_fixture(self, mount: Rotation) -> None:
+        """The simulated operator's fixture change (:class:`drivers.features.FollowsFixture`)."""
+        self.mount = mount
+
     def start(self) -> None:
         if self._t0 is None:
             self._t0 = self.world.now()

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.errors import DeviceError
+from common.errors import DeviceError
 from drivers.imu import stim300_format as fmt
 from drivers.imu.protocol import ImuSamples
 from drivers.sim import instance

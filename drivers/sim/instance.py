@@ -27,7 +27,7 @@ import stat
 import tempfile
 from pathlib import Path
 
-from bench.errors import BenchError, DeviceError
+from common.errors import BenchError, DeviceError
 
 PORT_TOKEN = "virtual-bench"  # table.modbus.port: this user's bench simulate
 DEVICE_SCHEME = "virtual-bench://"  # a serial device (stim300.port, modbus.device): NAME served by it
@@ -86,7 +86,7 @@ class Claim:
 
     def publish(self, port: int | None, unit: int, devices: dict[str, str]) -> None:
         """Link each device (``name -> pty path``) as ``folder/name`` and write ``instance.json``."""
-        from bench.files import write_json_atomic
+        from common.files import write_json_atomic
 
         for name, target in devices.items():
             link = self.folder / name

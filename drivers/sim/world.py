@@ -12,7 +12,8 @@ from scipy.spatial.transform import Rotation
 
 from analysis.earth import Site
 from analysis.kinematics import AxisChain, lever_arm_acceleration
-from drivers.sim.motion import AxisMotion, Servo
+from analysis.motion_profile import Servo
+from drivers.sim.motion import AxisMotion
 
 
 class World:

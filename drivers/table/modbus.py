@@ -29,7 +29,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from analysis.kinematics import wrap_angle
-from bench.errors import DeviceError
+from common.errors import DeviceError
 from drivers.sim import instance
 from drivers.table import modbus_map as mm
 from drivers.table.protocol import FAULT_FLAGS, AxisFlag, TableStates

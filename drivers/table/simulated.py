@@ -14,9 +14,9 @@ from collections.abc import Mapping
 import numpy as np
 
 from analysis.kinematics import wrap_angle
-from bench.errors import DeviceError
-from bench.station import TableConfig
+from common.errors import DeviceError
 from drivers.sim.world import World
+from drivers.table.config import TableConfig
 from drivers.table.protocol import AxisFlag, TableStates
 
 _AT_REST = 1e-9  # rad/s: below this the axis is not moving

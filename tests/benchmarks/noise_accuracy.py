@@ -41,7 +41,7 @@ def one_seed(seed: int) -> dict[str, np.ndarray]:
     import h5py
 
     from bench.assembly import build_station
-    from bench.clock import VirtualClock
+    from common.clock import VirtualClock
     from bench.noise import noise_of_imu
     from bench.operator import AutoOperator
     from bench.plan import compile_plan

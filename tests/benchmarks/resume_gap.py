@@ -30,7 +30,6 @@ import numpy as np
 from analysis.deterministic import calibrate
 from bench.analyze import run_step_means
 from bench.assembly import build_station
-from bench.clock import VirtualClock
 from bench.operator import AutoOperator
 from bench.plan import compile_plan
 from bench.procedure import load_procedure
@@ -39,6 +38,7 @@ from bench.runner import run_plan
 from bench.runstore import RunWriter
 from bench.sequencer import Sequencer
 from bench.station import load_station
+from common.clock import VirtualClock
 
 ROOT = Path(__file__).resolve().parents[2]
 

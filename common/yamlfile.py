@@ -26,8 +26,8 @@ from typing import Any
 
 import yaml
 
-from bench.errors import ConfigError
-from bench.units import Dim, Quantity, UnitError, parse_quantity
+from common.errors import ConfigError
+from common.units import Dim, Quantity, UnitError, parse_quantity
 
 MAX_FILE_BYTES = 1_000_000
 """Largest YAML file read: the shipped files are a few kB; PyYAML reads ~0.2 MB/s."""

@@ -20,7 +20,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from bench.errors import BenchError
+from common.errors import BenchError
 
 _UMASK_LOCK = threading.Lock()
 

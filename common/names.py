@@ -17,7 +17,7 @@ from __future__ import annotations
 import hashlib
 import re
 
-from bench.errors import BenchError
+from common.errors import BenchError
 
 SERIAL_MAX, LABEL_MAX = 64, 80
 # what a run's folder holds besides its DUTs' folders (docs/run-format.md): no serial may take these names

@@ -54,15 +54,15 @@ DIMENSION_NAMES = {
     G_SENSITIVITY: "a g-sensitivity such as '0.05 deg/s/g'",
 }
 
-_DEG = math.pi / 180.0
+DEGREE = math.pi / 180.0  # rad
 # name -> (factor to SI, dimension)
 _UNITS: dict[str, tuple[float, Dim]] = {
     "rad": (1.0, ANGLE),
     "mrad": (1e-3, ANGLE),
     "urad": (1e-6, ANGLE),
-    "deg": (_DEG, ANGLE),
-    "arcmin": (_DEG / 60.0, ANGLE),
-    "arcsec": (_DEG / 3600.0, ANGLE),
+    "deg": (DEGREE, ANGLE),
+    "arcmin": (DEGREE / 60.0, ANGLE),
+    "arcsec": (DEGREE / 3600.0, ANGLE),
     "rev": (2.0 * math.pi, ANGLE),
     "s": (1.0, TIME),
     "ms": (1e-3, TIME),

@@ -19,9 +19,9 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
-from bench.errors import BenchError
-from bench.files import create_new, json_text, write_json_atomic
 from bench.runstore import analysis_digest, file_sha256, run_folder
+from common.errors import BenchError
+from common.files import create_new, json_text, write_json_atomic
 from reports.acceptance import FORMAT, AcceptanceRecord
 
 CURRENT = "report.json"
@@ -81,7 +81,7 @@ def latest_record_id(run_path: str | Path) -> str | None:
 
 def store_record(record: AcceptanceRecord, run_path: str | Path) -> Path:
     """Create the record's file (never replacing one), then make it the current
-    record. Raises :class:`bench.files.OutputError` if the record could not be
+    record. Raises :class:`common.files.OutputError` if the record could not be
     stored; nothing is left written then (a record whose copy as the current
     one failed is taken back, so the record and report.json never disagree)."""
     _keep_version_1(run_path)

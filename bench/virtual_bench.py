@@ -24,9 +24,9 @@ from pathlib import Path
 import yaml
 
 from bench.assembly import build_station
-from bench.clock import RealClock
-from bench.errors import BenchError
 from bench.station import StationConfig
+from common.clock import RealClock
+from common.errors import BenchError
 from drivers.sim import instance
 from drivers.sim.modbus_server import TableController, serve_rtu, serve_tcp
 from drivers.sim.stim300_emitter import Pty, Stim300Emitter

@@ -9,6 +9,7 @@ clock, so every device agrees on what "now" is.
 from __future__ import annotations
 
 import time
+from datetime import datetime, timezone
 from typing import Protocol
 
 
@@ -55,3 +56,8 @@ class VirtualClock:
     def set(self, now: float) -> None:
         """Put the clock at ``now`` (a replay follows the recording's time)."""
         self._now = now
+
+
+def utc_now() -> str:
+    """The wall-clock time now, UTC, ISO 8601 to the millisecond with a ``Z``."""
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")

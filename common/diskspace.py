@@ -22,7 +22,7 @@ import re
 import resource
 from pathlib import Path
 
-from bench.files import OutputError, create_new
+from common.files import OutputError, create_new
 
 _ERRNO = re.compile(r"errno = (\d+)")
 _SPACE = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
