@@ -25,32 +25,23 @@ import json
 import math
 from dataclasses import asdict, dataclass
 
-import numpy as np
 import yaml
 
 from common.clock import utc_now
 from common.errors import RunFileError
-from reports.limits import CALIBRATION, NOISE, TUR_WARNING, Limit, Limits
+from reports.limits import TUR_WARNING, Limit, Limits
+from reports.measurements import CALIBRATION, NOISE, values_of_calibration, values_of_noise
 from reports.run_results import RunResults, analyses_digest
 
 FORMAT, VERSION = "bench-acceptance", 2
 ANALYSES = (CALIBRATION, NOISE)
 SEVERITY = ("fail", "aborted", "incomplete", "conditional", "not evaluated", "pass")  # the batch takes the first found
 EXIT_ZERO = ("pass", "not evaluated")
-_AXES = "xyz"
 _MEASURED_BY = {
     CALIBRATION: "a calibration procedure (static positions and rate plateaus, such as procedures/calibration.yaml)",
     NOISE: "a long static recording with a noise analysis (such as procedures/static.yaml)",
 }
 _ANALYSE_WITH = {CALIBRATION: "bench analyze RUN.h5", NOISE: "bench noise RUN.h5"}
-_CHANNEL_TERMS = {  # measurement -> term of a noise document's terms_si
-    "noise_density": "noise_density",
-    "angle_random_walk": "random_walk",
-    "velocity_random_walk": "random_walk",
-    "bias_instability": "bias_instability",
-    "gauss_markov_sigma": "gm_sigma",
-    "gauss_markov_tau": "gm_tau",
-}
 
 
 @dataclass(frozen=True)
@@ -132,86 +123,13 @@ class AcceptanceRecord:
         return asdict(self)
 
 
-def _at(matrix, i: int, j: int | None = None):
-    """Element of a (possibly null, possibly null-holding) nested list, as float or None."""
-    if matrix is None:
-        return None
-    x = matrix[i] if j is None else (matrix[i][j] if matrix[i] is not None else None)
-    return None if x is None or not math.isfinite(float(x)) else float(x)
-
-
-def _not_estimated(doc: dict) -> dict[str, str]:
-    """{parameter name: reason} of what a calibration document says it did not estimate."""
-    found = doc.get("not_estimated") or {}
-    if isinstance(found, dict):
-        return {str(k): str(v) for k, v in found.items()}
-    return {str(e.get("parameter")): str(e.get("reason", "")) for e in found if isinstance(e, dict)}
-
-
-def _calibration_values(doc: dict, attrs: dict) -> dict[str, tuple[float | None, float | None, str]]:
-    """{measurement: (value SI, sigma SI, note)} of one calibration; a value is
-    None when the calibration did not determine it (the note says why)."""
-    out: dict[str, tuple] = {}
-    reasons = _not_estimated(doc)
-    for triad, key in (("accel", "accelerometer"), ("gyro", "gyroscope")):
-        t = doc[key]
-        k, ks = t.get("matrix"), t.get("matrix_sigma")
-        assumed = f"not estimated: the {key}'s matrix keeps its assumed value" + \
-                  (" (no rate plateaus)" if triad == "gyro" else "")
-
-        def put(name, value, sigma):
-            if value is None or sigma is None:
-                out[name] = (None, None, reasons.get(name) or assumed)
-                out[f"{name.rsplit('.', 1)[0]}_sigma.{name.rsplit('.', 1)[1]}"] = out[name]
-            else:
-                out[name] = (value, sigma, "")
-                out[f"{name.rsplit('.', 1)[0]}_sigma.{name.rsplit('.', 1)[1]}"] = (sigma, None, "")
-
-        for i, ax in enumerate(_AXES):
-            put(f"{triad}.bias.{ax}", _at(t.get("bias"), i), _at(t.get("bias_sigma"), i))
-            residual = attrs.get(f"{triad}_residual_after")
-            if residual is not None:
-                out[f"{triad}.residual.{ax}"] = (float(np.asarray(residual)[i]), None, "")
-            diag = _at(k, i, i)
-            put(f"{triad}.scale_factor.{ax}", None if diag is None else diag - 1.0, _at(ks, i, i))
-            for j, bx in enumerate(_AXES):
-                if i != j:
-                    put(f"{triad}.misalignment.{ax}{bx}", _at(k, i, j), _at(ks, i, j))
-        if triad == "gyro":
-            g, gs = t.get("g_sensitivity"), t.get("g_sensitivity_sigma")
-            for i, ax in enumerate(_AXES):
-                put(f"gyro.g_sensitivity.{ax}", _at(g, i, i), _at(gs, i, i))
-    return out
-
-
-def _noise_values(doc: dict) -> dict[str, tuple[float | None, float | None, str]]:
-    out: dict[str, tuple] = {}
-    for channel, c in doc["channels"].items():
-        triad, ax = channel.split("_")
-        for name, term in _CHANNEL_TERMS.items():
-            e = c["terms_si"].get(term) if doc.get("version", 1) >= 2 else None
-            if e is None:
-                note = "not measured: the noise analysis was stored by an older version; run bench noise RUN.h5 again"
-            elif e["status"] == "estimated":
-                out[f"{triad}.{name}.{ax}"] = (float(e["value"]), None if e["sigma"] is None else float(e["sigma"]), "")
-                continue
-            elif e["status"] == "not separable":
-                note = f"not measured: the data cannot tell this term apart from {e['partner']}"
-            else:
-                bound = e.get("upper_95")
-                note = "not estimated: the noise analysis found no such term in the data" + (
-                    f" (95 % upper bound {bound:.3g} SI)" if bound is not None else "")
-            out[f"{triad}.{name}.{ax}"] = (None, None, note)
-    return out
-
-
 def measurements_of_run(run: RunResults) -> dict[str, dict[str, tuple[float | None, float | None, str]]]:
     """{imu: {measurement name: (value SI or None, sigma SI or None, note)}} from the run's stored analyses."""
     out: dict[str, dict] = {}
     for imu, attrs in run.analyses.get(CALIBRATION, {}).items():
-        out.setdefault(imu, {}).update(_calibration_values(json.loads(attrs["calibration_json"]), attrs))
+        out.setdefault(imu, {}).update(values_of_calibration(json.loads(attrs["calibration_json"]), attrs))
     for imu, attrs in run.analyses.get(NOISE, {}).items():
-        out.setdefault(imu, {}).update(_noise_values(json.loads(attrs["noise_json"])))
+        out.setdefault(imu, {}).update(values_of_noise(json.loads(attrs["noise_json"])))
     return out
 
 

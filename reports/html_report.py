@@ -26,13 +26,13 @@ from common.names import safe_filename
 from reports import figures
 from reports.acceptance import AcceptanceRecord
 from reports.calibration_file import model_from_document, session_notes
+from reports.measurements import GROUPS
 from reports.noise_summary import LEGEND as NOISE_LEGEND, cell_text
 from reports.run_results import RunResults
 
-_DEFAULT_UNITS = {  # group -> display unit when the limits name none
-    "accel.bias": "mg", "gyro.bias": "deg/h", "accel.scale_factor": "ppm", "gyro.scale_factor": "ppm",
-    "accel.misalignment": "mrad", "gyro.misalignment": "mrad", "gyro.g_sensitivity": "deg/h/g",
-}
+# the calibration table's groups, shown in the limits' unit for the group, else the group's own display unit
+_TABLE_GROUPS = ("accel.bias", "gyro.bias", "accel.scale_factor", "gyro.scale_factor", "accel.misalignment",
+                 "gyro.misalignment", "gyro.g_sensitivity")
 
 
 def _fmt(x) -> str:
@@ -54,7 +54,7 @@ def _matrix_text(name: str, m, factor: float = 1.0) -> str:
 
 def _units(record: AcceptanceRecord) -> dict[str, tuple[str, float]]:
     """group -> (unit, SI per unit): the limits' unit for the group, else the default."""
-    out = {g: (unit, u.parse_any(f"1 {unit}").value) for g, unit in _DEFAULT_UNITS.items()}
+    out = {g: (GROUPS[g].unit, u.parse_any(f"1 {GROUPS[g].unit}").value) for g in _TABLE_GROUPS}
     for d in record.duts:
         for m in d.measurements:
             group = m.name.rsplit(".", 1)[0]

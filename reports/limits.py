@@ -11,7 +11,7 @@ parameters:
 ```
 
 A key names a measurement (``accel.bias.x``) or a group of them
-(``accel.bias`` for x, y and z); see :data:`PARAMETERS`. Comparison types as
+(``accel.bias`` for x, y and z); see :data:`reports.measurements.GROUPS`. Comparison types as
 test sequencers use them: ``GELE`` (low <= v <= high), ``GTLT`` (low < v <
 high), ``LE``, ``LT``, ``GE``, ``GT``, and ``EQT`` (|v - nominal| <=
 tolerance). ``marginal`` (a quantity in the parameter's unit, or a percentage
@@ -39,66 +39,13 @@ from pathlib import Path
 from common import units as u
 from common.names import label_problem
 from common.yamlfile import Node, load_file
+from reports.measurements import CALIBRATION, GROUPS, Group
 
 COMPARES = ("GELE", "GTLT", "LE", "LT", "GE", "GT", "EQT")
-_AXES = ("x", "y", "z")
-_MIS = ("xy", "xz", "yx", "yz", "zx", "zy")
 
 RULES = ("simple", "guarded")
 DEFAULT_K = 2.0
 TUR_WARNING = 4.0  # a test uncertainty ratio below 4:1 is flagged
-CALIBRATION, NOISE = "calibration", "noise"
-
-
-@dataclass(frozen=True)
-class Parameter:
-    """A group of measurements: their dimension, members, the analysis that
-    measures them and whether the quantity is non-negative by nature (a
-    sigma, a residual, a noise term), which gives a one-sided limit a
-    tolerance zone from 0."""
-
-    dim: u.Dim
-    members: tuple[str, ...]
-    analysis: str
-    nonnegative: bool = False
-
-
-def _cal(dim, members, nonnegative=False):
-    return Parameter(dim, members, CALIBRATION, nonnegative)
-
-
-def _noise(dim):
-    return Parameter(dim, _AXES, NOISE, True)
-
-
-PARAMETERS: dict[str, Parameter] = {
-    "accel.bias": _cal(u.ACCELERATION, _AXES),
-    "accel.bias_sigma": _cal(u.ACCELERATION, _AXES, True),
-    "accel.scale_factor": _cal(u.DIMENSIONLESS, _AXES),
-    "accel.scale_factor_sigma": _cal(u.DIMENSIONLESS, _AXES, True),
-    "accel.misalignment": _cal(u.ANGLE, _MIS),
-    "accel.misalignment_sigma": _cal(u.ANGLE, _MIS, True),
-    "accel.residual": _cal(u.ACCELERATION, _AXES, True),
-    "gyro.bias": _cal(u.RATE, _AXES),
-    "gyro.bias_sigma": _cal(u.RATE, _AXES, True),
-    "gyro.scale_factor": _cal(u.DIMENSIONLESS, _AXES),
-    "gyro.scale_factor_sigma": _cal(u.DIMENSIONLESS, _AXES, True),
-    "gyro.misalignment": _cal(u.ANGLE, _MIS),
-    "gyro.misalignment_sigma": _cal(u.ANGLE, _MIS, True),
-    "gyro.g_sensitivity": _cal(u.G_SENSITIVITY, _AXES),
-    "gyro.g_sensitivity_sigma": _cal(u.G_SENSITIVITY, _AXES, True),
-    "gyro.residual": _cal(u.RATE, _AXES, True),
-    "gyro.noise_density": _noise(u.GYRO_NOISE_DENSITY),
-    "gyro.angle_random_walk": _noise(u.GYRO_NOISE_DENSITY),
-    "gyro.bias_instability": _noise(u.RATE),
-    "gyro.gauss_markov_sigma": _noise(u.RATE),
-    "gyro.gauss_markov_tau": _noise(u.TIME),
-    "accel.noise_density": _noise(u.ACCEL_NOISE_DENSITY),
-    "accel.velocity_random_walk": _noise(u.ACCEL_NOISE_DENSITY),
-    "accel.bias_instability": _noise(u.ACCELERATION),
-    "accel.gauss_markov_sigma": _noise(u.ACCELERATION),
-    "accel.gauss_markov_tau": _noise(u.TIME),
-}
 
 
 @dataclass(frozen=True)
@@ -238,7 +185,7 @@ def load_limits(path: str | Path) -> Limits:
     seen: dict[str, str] = {}
     for key, node in root["parameters"].items():
         group, members = _resolve(key, node)
-        for limit in _limit(f"{group}.{{}}", members, PARAMETERS[group], node):
+        for limit in _limit(f"{group}.{{}}", members, GROUPS[group], node):
             if limit.name in seen:
                 raise node.error(f"{limit.name} already has a limit (at {seen[limit.name]})")
             seen[limit.name] = limit.where
@@ -262,20 +209,20 @@ def _rule(node: Node) -> DecisionRule:
 
 
 def _resolve(key: str, node: Node) -> tuple[str, tuple[str, ...]]:
-    if key in PARAMETERS:
-        return key, PARAMETERS[key].members
+    if key in GROUPS:
+        return key, GROUPS[key].members
     group, _, member = key.rpartition(".")
-    if group in PARAMETERS and member in PARAMETERS[group].members:
+    if group in GROUPS and member in GROUPS[group].members:
         return group, (member,)
     import difflib
 
-    names = list(PARAMETERS)
+    names = list(GROUPS)
     close = difflib.get_close_matches(group or key, names, n=1)
     hint = f"; did you mean {close[0]!r}?" if close else ""
-    raise node.error(f"unknown parameter {key!r}{hint} (see reports/limits.py PARAMETERS or docs/acceptance.md)")
+    raise node.error(f"unknown parameter {key!r}{hint} (see reports/measurements.py GROUPS or docs/acceptance.md)")
 
 
-def _limit(template: str, members, parameter: Parameter, node: Node) -> list[Limit]:
+def _limit(template: str, members, parameter: Group, node: Node) -> list[Limit]:
     dim = parameter.dim
     node.mapping(["compare", "low", "high", "nominal", "tolerance", "marginal", "required"], required=["compare"])
     compare = node["compare"].choice(COMPARES)

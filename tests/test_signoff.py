@@ -336,8 +336,9 @@ def test_a_later_analysis_of_another_kind_does_not_break_a_record(one_position, 
 
 
 def test_unfitted_noise_terms_and_estimates_without_uncertainty_are_not_judged():
-    from reports.acceptance import _noise_values, _row
+    from reports.acceptance import _row
     from reports.limits import Limits
+    from reports.measurements import values_of_noise as _noise_values
 
     def entry(status, value=None, sigma=None, upper=None, partner=None):
         return {"status": status, "value": value, "sigma": sigma, "upper_95": upper, "partner": partner}
