@@ -11,6 +11,7 @@ import traceback
 from pathlib import Path
 
 from bench import __version__
+from bench.faults import FAULT_KINDS
 from bench.plan import Plan, compile_plan
 from bench.procedure import load_procedure
 from bench.station import load_station
@@ -83,41 +84,10 @@ def _plan_warnings(plan: Plan) -> list[str]:
     return found
 
 
-def resolve_serials(config, duts: list[str] | None, ask=None) -> list[str]:
-    """DUT serials, one per IMU: from ``--dut``, else asked for with ``ask(imu,
-    default)`` (a terminal on hardware), else the station's. Duplicates are refused."""
-    if duts:
-        if len(duts) != len(config.imus):
-            raise BenchError(f"--dut was given {len(duts)} time(s); station {config.name} has {len(config.imus)} IMU(s)")
-        serials = list(duts)
-    elif ask is not None:
-        serials = [ask(imu.name, imu.serial) for imu in config.imus]
-    else:
-        serials = [imu.serial for imu in config.imus]
-    seen = {}
-    for imu, serial in zip(config.imus, serials):
-        check_serial(serial, f"the DUT serial of {imu.name}")
-        if serial in seen:
-            raise BenchError(f"serial {serial!r} is given to both {seen[serial]} and {imu.name}; every DUT of a batch needs its own")
-        seen[serial] = imu.name
-    return serials
-
-
-def _ask_serial(imu: str, default: str) -> str:
-    from bench.operator import OperatorCancelled
-
-    sys.stderr.write(f"DUT serial for {imu} [{default}] (q to cancel): ")
-    sys.stderr.flush()
-    answer = sys.stdin.readline()
-    if answer == "" or answer.strip().lower() == "q":
-        raise OperatorCancelled(f"the operator cancelled at the serial prompt for {imu}")
-    return answer.strip() or default
-
-
 def cmd_run(args) -> int:
     from dataclasses import replace
 
-    from bench.operator import AutoOperator, OperatorCancelled, TerminalOperator
+    from bench.operator import AutoOperator, OperatorCancelled, TerminalOperator, ask_serial, resolve_serials
     from bench.progress import Progress
     from bench.runner import run_plan
 
@@ -134,7 +104,7 @@ def cmd_run(args) -> int:
     config = plan.station
     interactive = not config.simulated and sys.stdin.isatty()
     try:
-        serials = resolve_serials(config, args.dut, _ask_serial if interactive and not args.dut else None)
+        serials = resolve_serials(config, args.dut, ask_serial if interactive and not args.dut else None)
     except OperatorCancelled as exc:
         return _cancelled_before_start(plan, args, limits, str(exc))
     config = replace(config, imus=tuple(replace(imu, serial=s) for imu, s in zip(config.imus, serials)))
@@ -548,29 +518,7 @@ def cmd_verify(args) -> int:
     return EXIT_OK if not bad else EXIT_ABORTED
 
 
-FAULT_KINDS = ("corrupt", "drop", "silence", "table-fault", "stall", "mute-modbus")
 DEFAULT_LINK_DIR = "the user's own: $XDG_RUNTIME_DIR/imu-bench, else /tmp/imu-bench-UID"  # drivers.sim.instance.user_folder
-
-
-def parse_fault(spec: str) -> tuple[float, str, str, float]:
-    """``KIND[:TARGET[:PROBABILITY]][@SECONDS]`` -> (at_s, kind, target, probability)."""
-    text, _, at = spec.partition("@")
-    kind, _, rest = text.partition(":")
-    target, _, prob = rest.partition(":")
-    usage = ("expected KIND[:TARGET[:PROBABILITY]][@SECONDS], e.g. corrupt:imu1:0.01, silence:imu1@20, "
-             f"table-fault:outer@30, stall:inner, mute-modbus@15; kinds: {', '.join(FAULT_KINDS)}")
-    if kind not in FAULT_KINDS:
-        raise BenchError(f"--fault {spec!r}: unknown kind {kind!r}; {usage}")
-    try:
-        at_s = float(at) if at else 0.0
-        probability = float(prob) if prob else 1.0
-    except ValueError:
-        raise BenchError(f"--fault {spec!r}: {usage}") from None
-    if kind in ("corrupt", "drop") and not 0 <= probability <= 1:
-        raise BenchError(f"--fault {spec!r}: the probability must lie between 0 and 1")
-    if kind != "mute-modbus" and not target:
-        raise BenchError(f"--fault {spec!r}: {kind} needs a target ({'an IMU' if kind in ('corrupt', 'drop', 'silence') else 'an axis'})")
-    return at_s, kind, target, probability
 
 
 def cmd_simulate(args) -> int:
@@ -578,17 +526,13 @@ def cmd_simulate(args) -> int:
     import threading
 
     from drivers.sim.instance import user_folder
+    from bench.faults import parse_faults
     from bench.virtual_bench import VirtualBench, VirtualBenchOptions
 
     config = load_station(args.station)
     if not config.simulated:
         raise BenchError(f"{config.path}: bench simulate serves a simulated station (simulated table and IMUs)")
-    faults = sorted(parse_fault(f) for f in args.fault or [])
-    for _, kind, target, _ in faults:
-        names = [i.name for i in config.imus] if kind in ("corrupt", "drop", "silence") else list(config.table.axis_names)
-        if target and target not in names:
-            raise BenchError(f"--fault {kind}:{target}: no such {'IMU' if kind in ('corrupt', 'drop', 'silence') else 'axis'} "
-                             f"in {config.path} (has {', '.join(names)})")
+    faults = parse_faults(args.fault or [], config)
     try:
         datagram = int(args.datagram, 0)
     except ValueError:
@@ -622,7 +566,7 @@ def cmd_simulate(args) -> int:
         for at_s, kind, target, probability in faults:
             if stop.wait(max(0.0, at_s - (bench.clock.now() - start))):
                 break
-            _inject(bench, kind, target, probability)
+            bench.inject(kind, target, probability)
             print(f"t = {bench.clock.now() - start:.1f} s: injected {kind} {target} {probability if kind in ('corrupt', 'drop') else ''}".rstrip(),
                   flush=True)
         stop.wait(None if args.duration is None else max(0.0, args.duration - (bench.clock.now() - start)))
@@ -633,21 +577,6 @@ def cmd_simulate(args) -> int:
         for s, handler in previous.items():
             signal.signal(s, handler)
     return EXIT_OK
-
-
-def _inject(bench, kind: str, target: str, probability: float) -> None:
-    if kind == "corrupt":
-        bench.corrupt(target, probability)
-    elif kind == "drop":
-        bench.drop(target, probability)
-    elif kind == "silence":
-        bench.silence(target)
-    elif kind == "table-fault":
-        bench.table_fault(target)
-    elif kind == "stall":
-        bench.stall(target)
-    else:
-        bench.mute_modbus()
 
 
 def build_parser() -> argparse.ArgumentParser:

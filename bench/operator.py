@@ -7,6 +7,7 @@ import sys
 from typing import Protocol
 
 from common.errors import BenchError
+from common.names import check_serial
 
 log = logging.getLogger("bench")
 
@@ -40,3 +41,33 @@ class TerminalOperator:
         answer = self.stream.readline()
         if answer == "" or answer.strip().lower() in {"q", "quit", "n", "no"}:
             raise OperatorCancelled(f"the operator cancelled at the prompt: {message}")
+
+
+def resolve_serials(config, duts: list[str] | None, ask=None) -> list[str]:
+    """DUT serials, one per IMU: from ``--dut``, else asked for with ``ask(imu,
+    default)`` (a terminal on hardware), else the station's. Duplicates are refused."""
+    if duts:
+        if len(duts) != len(config.imus):
+            raise BenchError(f"--dut was given {len(duts)} time(s); station {config.name} has {len(config.imus)} IMU(s)")
+        serials = list(duts)
+    elif ask is not None:
+        serials = [ask(imu.name, imu.serial) for imu in config.imus]
+    else:
+        serials = [imu.serial for imu in config.imus]
+    seen = {}
+    for imu, serial in zip(config.imus, serials):
+        check_serial(serial, f"the DUT serial of {imu.name}")
+        if serial in seen:
+            raise BenchError(f"serial {serial!r} is given to both {seen[serial]} and {imu.name}; every DUT of a batch needs its own")
+        seen[serial] = imu.name
+    return serials
+
+
+def ask_serial(imu: str, default: str) -> str:
+    """The operator's answer at a terminal (a barcode scanner is a keyboard); Enter takes ``default``."""
+    sys.stderr.write(f"DUT serial for {imu} [{default}] (q to cancel): ")
+    sys.stderr.flush()
+    answer = sys.stdin.readline()
+    if answer == "" or answer.strip().lower() == "q":
+        raise OperatorCancelled(f"the operator cancelled at the serial prompt for {imu}")
+    return answer.strip() or default

@@ -276,3 +276,18 @@ class VirtualBench:
 
     def table_at_rest(self) -> bool:
         return self.controller.at_rest()
+
+    def inject(self, kind: str, target: str, probability: float) -> None:
+        """One fault of ``bench simulate --fault`` (:func:`parse_fault`)."""
+        if kind == "corrupt":
+            self.corrupt(target, probability)
+        elif kind == "drop":
+            self.drop(target, probability)
+        elif kind == "silence":
+            self.silence(target)
+        elif kind == "table-fault":
+            self.table_fault(target)
+        elif kind == "stall":
+            self.stall(target)
+        else:
+            self.mute_modbus()

@@ -169,7 +169,7 @@ def test_the_operator_cancelling_at_the_first_prompt_gives_an_aborted_record(wri
 
 
 def test_serials_duplicates_and_the_serial_prompt(write, tmp_path):
-    from bench.cli import resolve_serials
+    from bench.operator import resolve_serials
     from bench.operator import OperatorCancelled
     from bench.station import load_station
     from tests.test_run import TWO_IMUS
