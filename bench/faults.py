@@ -5,6 +5,8 @@ virtual bench carries a parsed fault out (:meth:`bench.virtual_bench.VirtualBenc
 
 from __future__ import annotations
 
+import math
+
 from bench.station import StationConfig
 from common.errors import BenchError
 
@@ -26,6 +28,8 @@ def parse_fault(spec: str) -> tuple[float, str, str, float]:
         probability = float(prob) if prob else 1.0
     except ValueError:
         raise BenchError(f"--fault {spec!r}: {usage}") from None
+    if not (math.isfinite(at_s) and at_s >= 0):
+        raise BenchError(f"--fault {spec!r}: the time after start must be a number of seconds, 0 or more")
     if kind in ("corrupt", "drop") and not 0 <= probability <= 1:
         raise BenchError(f"--fault {spec!r}: the probability must lie between 0 and 1")
     if kind != "mute-modbus" and not target:

@@ -278,7 +278,7 @@ class VirtualBench:
         return self.controller.at_rest()
 
     def inject(self, kind: str, target: str, probability: float) -> None:
-        """One fault of ``bench simulate --fault`` (:func:`parse_fault`)."""
+        """One fault of ``bench simulate --fault`` (:func:`bench.faults.parse_fault`)."""
         if kind == "corrupt":
             self.corrupt(target, probability)
         elif kind == "drop":

@@ -12,7 +12,6 @@ import numpy as np  # noqa: E402
 
 from common import units as u  # noqa: E402
 
-
 _D, _G0 = u.DEGREE, u.STANDARD_GRAVITY
 _COLORS = ("tab:red", "tab:green", "tab:blue")
 _TRIADS = {"accel": ("accelerometer", 1e3 / _G0, "mg"), "gyro": ("gyroscope", 1 / _D, "deg/s")}

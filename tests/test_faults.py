@@ -25,6 +25,9 @@ def test_a_fault_reads_kind_target_probability_and_time():
     ("drop:imu1:x", "expected KIND"),
     ("silence", "needs a target (an IMU)"),
     ("stall@3", "needs a target (an axis)"),
+    ("silence:imu1@nan", "0 or more"),
+    ("silence:imu1@-5", "0 or more"),
+    ("corrupt:imu1:nan", "between 0 and 1"),
 ])
 def test_a_bad_fault_is_refused_with_what_was_expected(spec, says):
     with pytest.raises(BenchError, match=re.escape(says)):
