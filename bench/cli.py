@@ -35,23 +35,6 @@ def _compile(args) -> Plan:
     return compile_plan(load_procedure(args.procedure), station)
 
 
-def _describe_step(step, axis_names) -> str:
-    """The step's table command in one line; a refused step says so (its
-    command may be incomplete: a rate step with no axis to carry it has none)."""
-    refused = "  [refused: see the violations]" if step.refused else ""
-    if step.kind == "position":
-        angles = ", ".join(f"{n} {math.degrees(a):8.3f}" for n, a in zip(axis_names, step.targets))
-        return f"angles [{angles}] deg" + refused
-    if step.kind == "rate":
-        if step.rate is None:
-            return f"about {step.about or '?'}: no table axis" + refused
-        text = f"{step.rate_axis} at {math.degrees(step.rate):8.3f} deg/s, ramp {math.degrees(step.acceleration):g} deg/s^2"
-        return text + (f", {step.revolutions} rev" if step.revolutions else "") + refused
-    if step.kind == "wait":
-        return "hold"
-    return f"prompt: {step.message}" + (" (fixture change)" if step.fixture else "") + refused
-
-
 def cmd_plan(args) -> int:
     plan = _compile(args)
     names = plan.station.table.axis_names
@@ -59,7 +42,7 @@ def cmd_plan(args) -> int:
     print(f"{'#':>4}  {'start':>9}  {'length':>8}  {'record':>8}  {'kind':<8}  {'name':<28}  command")
     for s in plan.steps:
         print(f"{s.index:>4}  {_duration(s.estimated_start):>9}  {s.estimated_duration:7.1f}s  {s.record:7.1f}s  {s.kind:<8}  "
-              f"{s.name[:28]:<28}  {_describe_step(s, names)}")
+              f"{s.name[:28]:<28}  {s.describe(names)}")
     print(f"{len(plan.steps)} steps, estimated duration {_duration(plan.estimated_duration)} "
           f"({plan.estimated_duration:.0f} s)")
     for w in _plan_warnings(plan):
@@ -114,7 +97,7 @@ def cmd_run(args) -> int:
         raise BenchError("the procedure has prompts but there is no terminal to answer them; use --yes to answer them automatically")
     operator = AutoOperator() if config.simulated or args.yes else TerminalOperator()
     progress = Progress(len(plan.steps), plan.estimated_duration, enabled=not args.quiet)
-    outcome = run_plan(plan, args.out, operator, seed=args.seed, operator_name=args.operator or "", progress=progress)
+    outcome = run_plan(plan, args.out, operator, seed=args.seed, operator_name=args.operator or "", subscribers=(progress,))
     return _ended(plan, outcome, limits, args.operator)
 
 
@@ -138,7 +121,7 @@ def _resume(args) -> int:
         print(f"resuming run {point.run_id} at {step_number(first, n)}"
               + (f"; {stored} stored and re-simulated first, unrecorded" if simulated and first else ""), file=sys.stderr)
     progress = Progress(len(plan.steps), plan.estimated_duration, enabled=not args.quiet)
-    outcome = run_plan(plan, None, operator, operator_name=args.operator or "", progress=progress, resume=point)
+    outcome = run_plan(plan, None, operator, operator_name=args.operator or "", subscribers=(progress,), resume=point)
     return _ended(plan, outcome, limits, args.operator)
 
 
@@ -168,7 +151,7 @@ def cmd_replay(args) -> int:
     attrs = {"replay_source_run_id": src.run_id, "replay_source_sha256": src.sha256, "replay_source_path": str(src.path)}
     if not args.procedure:  # the source's steps, numbered as there: its sessions carry over to the calibration
         attrs["replay_source_sessions"] = json.dumps(source_sessions(src.path))
-    outcome = run_plan(plan, out, AutoOperator(), seed=src.seed, station=station, progress=progress, mode="replay",
+    outcome = run_plan(plan, out, AutoOperator(), seed=src.seed, station=station, subscribers=(progress,), mode="replay",
                        attrs=attrs)
     return _ended(plan, outcome, limits, None)
 
@@ -260,12 +243,9 @@ def _load_limits(path):
 def _cancelled_before_start(plan, args, limits, reason: str) -> int:
     """The operator cancelled before anything ran: an aborted run file with no
     steps, and with --limits its aborted acceptance record."""
-    from bench.runstore import RunMeta, RunWriter, new_run_id
+    from bench.runner import record_cancelled
 
-    run_id = new_run_id()
-    path = Path(args.out) / f"{run_id}.h5"
-    writer = RunWriter(path, plan, RunMeta(run_id, "hardware", __version__, args.operator or ""))
-    writer.finish("aborted", reason, stopped_by="operator")
+    run_id, path = record_cancelled(plan, args.out, args.operator or "", reason)
     print(f"run {run_id}: aborted before the first step ({reason}) -> {path}", file=sys.stderr)
     if limits is not None:
         _report(path, limits, args.operator)

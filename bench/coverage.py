@@ -17,7 +17,7 @@ import numpy as np
 
 from analysis.deterministic import DYNAMIC, STATIC, NotEnoughData, StepMeans, not_estimated
 from analysis.reference import body_inputs
-from bench.plan import Plan
+from bench.plan import Plan, PositionStep, RateStep, WaitStep
 
 SWEEP_SAMPLES = 72  # angles at which a recording rate step's reference is averaged
 
@@ -33,18 +33,19 @@ def plan_steps(plan: Plan) -> dict[str, list[StepMeans]]:
     angles, rates = np.zeros(chain.n), np.zeros(chain.n)
     out: dict[str, list[StepMeans]] = {name: [] for name in mounts}
     for step in plan.steps:
-        for name, rot in step.fixture:
+        for name, rot in step.fixture_changes:
             mounts[name] = rot.as_matrix()
         kind = None
-        if step.kind == "position" and step.targets is not None:
-            angles, rates = np.array(step.targets, dtype=float), np.zeros(chain.n)
-            kind = STATIC
-        elif step.kind == "wait" and not rates.any():
-            kind = STATIC
-        elif step.kind == "rate" and step.rate_axis is not None:
-            rates = np.zeros(chain.n)
-            rates[station.table.axis_names.index(step.rate_axis)] = step.rate
-            kind = DYNAMIC
+        match step:
+            case PositionStep():
+                angles, rates = np.array(step.targets, dtype=float), np.zeros(chain.n)
+                kind = STATIC
+            case WaitStep() if not rates.any():
+                kind = STATIC
+            case RateStep() if step.rate_axis is not None:
+                rates = np.zeros(chain.n)
+                rates[station.table.axis_names.index(step.rate_axis)] = step.rate
+                kind = DYNAMIC
         if kind is None or step.record <= 0:
             continue
         # the table angles while recording: at rest, one state; turning, the swept angle sampled evenly

@@ -17,7 +17,7 @@ import hashlib
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -27,7 +27,6 @@ from bench.schema import read_axis, read_bounded, read_label, read_rotation
 from common.errors import ConfigError
 from common.yamlfile import Node, load_file
 
-STEP_KINDS = ("position", "rate", "wait", "prompt")
 ANALYSES = ("calibration", "noise")  # run by `bench run` at the end of a complete run
 CONSTRUCTS = ("sweep", "repeat", "include")
 
@@ -99,32 +98,76 @@ class Attitude:
 
 @dataclass(frozen=True, eq=False)
 class StepSpec:
-    """One step as written, SI units, before it meets a station."""
+    """One step as written, SI units, before it meets a station: what every
+    kind has. Each kind is a subclass holding only its own fields; ``kind``
+    is its name in the procedure file."""
 
-    kind: str
+    kind: ClassVar[str]
     name: str
     tags: tuple[str, ...]
     node: Node  # where it was written, for errors found later
-    angles: dict[str, float] | None = None
-    attitude: Attitude | None = None
-    axis: str | None = None
-    about: np.ndarray | None = None
-    about_text: str | None = None
-    imu: str | None = None
-    rate: float | None = None
-    acceleration: float | None = None
-    settle_tolerance: float | None = None
-    settle_time: float = SETTLE_TIME
-    settle_timeout: float | None = None
-    record: float = 0.0
-    revolutions: int | None = None
-    whole_revolutions: bool = False
-    message: str | None = None
-    fixture: tuple[str | None, Rotation] | None = None
 
     @property
     def where(self) -> str:
         return f"{self.node.file}:{self.node.line}"
+
+
+@dataclass(frozen=True, eq=False)
+class PositionSpec(StepSpec):
+    """Hold the table at ``angles`` (rad, by axis name) or the IMU at ``attitude``;
+    settle within ``settle_tolerance`` (rad) for ``settle_time`` (s), then record."""
+
+    kind: ClassVar[str] = "position"
+    angles: dict[str, float] | None
+    attitude: Attitude | None
+    settle_tolerance: float
+    settle_time: float
+    settle_timeout: float | None
+    record: float
+
+
+@dataclass(frozen=True, eq=False)
+class RateSpec(StepSpec):
+    """Turn table ``axis``, or the one aligned with IMU axis ``about`` (a unit
+    vector in the body frame of IMU ``imu``), at ``rate`` (rad/s) after a ramp
+    of ``acceleration`` (rad/s^2, None: the axis limit); settle within
+    ``settle_tolerance`` (rad/s), then record ``record`` s (``revolutions`` turns)."""
+
+    kind: ClassVar[str] = "rate"
+    axis: str | None
+    about: np.ndarray | None
+    about_text: str | None
+    imu: str | None
+    rate: float
+    acceleration: float | None
+    settle_tolerance: float
+    settle_time: float
+    settle_timeout: float | None
+    record: float
+    revolutions: int | None
+    whole_revolutions: bool
+
+
+@dataclass(frozen=True, eq=False)
+class WaitSpec(StepSpec):
+    """Record ``record`` s wherever the table is."""
+
+    kind: ClassVar[str] = "wait"
+    record: float
+
+
+@dataclass(frozen=True, eq=False)
+class PromptSpec(StepSpec):
+    """Ask the operator to confirm ``message``; ``fixture`` (IMU name or None
+    for all, new body-to-platform rotation) is the mount change it asks for."""
+
+    kind: ClassVar[str] = "prompt"
+    message: str
+    fixture: tuple[str | None, Rotation] | None
+
+
+STEP_TYPES: tuple[type[StepSpec], ...] = (PositionSpec, RateSpec, WaitSpec, PromptSpec)
+STEP_KINDS = tuple(t.kind for t in STEP_TYPES)
 
 
 @dataclass(frozen=True)
@@ -455,7 +498,7 @@ def _step(kind: str, node: Node, ctx: _Context) -> StepSpec:
     if "settle" in node:
         node["settle"].mapping(_SETTLE_FIELDS)
     tags = ctx.tags + (_tags(node["tags"]) if "tags" in node else ())
-    common: dict[str, Any] = {"kind": kind, "tags": tags, "node": node}
+    common: dict[str, Any] = {"tags": tags, "node": node}
     if kind == "position":
         return _position(node, ctx, common)
     if kind == "rate":
@@ -466,7 +509,7 @@ def _step(kind: str, node: Node, ctx: _Context) -> StepSpec:
             raise node["duration"].error("a wait lasts a positive time")
         _within_step_bound(node["duration"], duration, ctx, "a wait")
         name = node["name"].text() if "name" in node else f"wait {node['duration'].text()}"
-        return StepSpec(name=name, record=duration, **common)
+        return WaitSpec(name=name, record=duration, **common)
     node.mapping(_FIELDS["prompt"], required=["message"])
     fixture = None
     if "fixture" in node:
@@ -474,7 +517,7 @@ def _step(kind: str, node: Node, ctx: _Context) -> StepSpec:
         fixture = (fx["imu"].text() if "imu" in fx else None, read_rotation(fx["mount"]))
     message = node["message"].text()
     name = node["name"].text() if "name" in node else "prompt"
-    return StepSpec(name=name, message=message, fixture=fixture, **common)
+    return PromptSpec(name=name, message=message, fixture=fixture, **common)
 
 
 def _settle(node: Node, ctx: _Context, kind: str, tolerance_dim: u.Dim, default_tolerance: float) -> dict[str, Any]:
@@ -526,7 +569,7 @@ def _position(node: Node, ctx: _Context, common: dict[str, Any]) -> StepSpec:
         attitude = _attitude(node["attitude"])
         label = attitude.text
     name = node["name"].text() if "name" in node else f"position {label}"
-    return StepSpec(
+    return PositionSpec(
         name=name,
         angles=angles,
         attitude=attitude,
@@ -592,7 +635,7 @@ def _rate(node: Node, ctx: _Context, common: dict[str, Any]) -> StepSpec:
     about = read_axis(node["about"]) if "about" in node else None
     about_text = node["about"].text() if "about" in node else None
     name = node["name"].text() if "name" in node else f"rate {node['rate'].text()} about {about_text or axis}"
-    return StepSpec(
+    return RateSpec(
         name=name,
         axis=axis,
         about=about,

@@ -1,11 +1,14 @@
 """Progress of a run on the terminal: a bar with the step and an ETA when the
-output is a terminal, one log line per step otherwise."""
+output is a terminal, one log line per step otherwise. A subscriber of the
+run's events (:mod:`bench.events`)."""
 
 from __future__ import annotations
 
 import logging
 import sys
 import time
+
+from bench.events import Event, RunFinished, StepStarted, TableBlock
 
 log = logging.getLogger("bench")
 
@@ -42,6 +45,17 @@ class Progress:
         self._last_draw = 0.0
         self.step_label = ""
         self.done_before = 0.0  # estimated run time of the steps already finished
+        self._step_t0, self._step_estimate = 0.0, 0.0
+
+    def __call__(self, event: Event) -> None:
+        match event:
+            case StepStarted(step=step, t=t, stored=stored):
+                self._step_t0, self._step_estimate = t, step.estimated_duration
+                self.step(step.index, step.name, step.estimated_start, stored)
+            case TableBlock(states=states):
+                self.update(float(states.time[-1]) - self._step_t0, self._step_estimate)
+            case RunFinished():
+                self.close()
 
     def step(self, index: int, name: str, estimated_start: float, stored: bool = False) -> None:
         """Step ``index`` begins; ``stored``: a resumed simulated run re-simulates

@@ -28,10 +28,12 @@ import h5py
 import numpy as np
 
 from analysis.earth import earth_rate_enu, normal_gravity
+from bench.events import (Event, ImuBlock, LinkStatistics, RunFinished, RunStarted, StepFinished, StepStarted, StepTimes,
+                          TableBlock)
 from bench.plan import Plan, PlanStep
 from common.clock import utc_now
 from common.diskspace import Reserve, available_bytes, megabytes, write_problem
-from common.errors import RunFileError
+from common.errors import RunFileError, RunWriteError
 from common.files import ensure_folder, fsync_directory, write_bytes_atomic
 from drivers.imu.protocol import ImuSamples
 from drivers.table.protocol import TableStates
@@ -83,11 +85,6 @@ def _table_columns(n_axes: int) -> dict[str, tuple[tuple[int, ...], type, str]]:
 
 def _row_bytes(columns: dict[str, tuple[tuple[int, ...], type, str]]) -> int:
     return sum(np.dtype(dtype).itemsize * math.prod(shape) for shape, dtype, _ in columns.values())
-
-
-class RunWriteError(RunFileError):
-    """The run file cannot take more data: a full disk, a file-size limit, an
-    I/O error. The message starts ``disk full:`` when it ran out of room."""
 
 
 class _Series:
@@ -191,27 +188,6 @@ class StepWriter:
         self.run.store(mark)
 
 
-class DiscardedStep:
-    """Stands in for a step that an interrupted simulated run already stored:
-    a resume re-executes it only to bring the simulation to where the run
-    stopped, and keeps nothing of it."""
-
-    def set(self, **attrs) -> None:
-        pass
-
-    def add_table(self, states: TableStates) -> None:
-        pass
-
-    def add_imu(self, name: str, samples: ImuSamples) -> None:
-        pass
-
-    def flush(self) -> None:
-        pass
-
-    def finish(self, status: str, **attrs) -> None:
-        pass
-
-
 class RunWriter:
     """Creates a run file and fills it as the run goes (or, with :meth:`resume`,
     continues an interrupted one).
@@ -230,7 +206,8 @@ class RunWriter:
     failure: RunWriteError | None = None  # the first write that failed or would not fit
     broken = False  # the file could not be brought to a consistent state
 
-    def __init__(self, path: str | Path, plan: Plan, meta: RunMeta, mounts: dict[str, np.ndarray] | None = None):
+    def __init__(self, path: str | Path, plan: Plan, meta: RunMeta, attrs: dict | None = None):
+        """``attrs`` are added to the file's root attributes (a replay's source)."""
         self.path = Path(path)
         ensure_folder(self.path.parent)
         station = plan.station
@@ -255,6 +232,7 @@ class RunWriter:
             seed=-1 if meta.seed is None else meta.seed, abort_reason="", steps_planned=len(plan.steps), steps_completed=0,
             estimated_duration_s=plan.estimated_duration, dut_serials=json.dumps({i.name: i.serial for i in station.imus}),
         )
+        f.attrs.update(attrs or {})
         src = f.create_group("source")
         src.create_dataset("procedure", data=plan.procedure.text, dtype=_STR)
         src.create_dataset("station", data=station.text, dtype=_STR)
@@ -401,11 +379,8 @@ class RunWriter:
             self.file.attrs["started_utc"] = zero.isoformat(timespec="milliseconds").replace("+00:00", "Z")
         self.store()
 
-    def begin_step(self, step: PlanStep, mounts: dict[str, np.ndarray]) -> StepWriter | DiscardedStep:
+    def begin_step(self, step: PlanStep, mounts: dict[str, np.ndarray]) -> StepWriter:
         """Start a step; ``mounts`` are each IMU's body-to-platform matrix during it."""
-        self._current = step.index
-        if step.index < self.first_step:
-            return DiscardedStep()
         return StepWriter(self, step, mounts)
 
     def set_link_statistics(self, statistics: dict[str, dict[str, int]]) -> None:
@@ -425,8 +400,6 @@ class RunWriter:
         self.store(sync=True)
 
     def step_completed(self) -> None:
-        if self._current < self.first_step:
-            return
         self.completed += 1
         self.file.attrs["steps_completed"] = self.completed
         self.durable()
@@ -446,6 +419,47 @@ class RunWriter:
         if not self.broken:
             self.file.close()
         self.reserve.release()
+
+
+class RunRecorder:
+    """The run store as a subscriber of the sequencer's events
+    (:mod:`bench.events`): each event becomes its writes to the run file,
+    under :class:`RunWriter`'s durability rules (a step's data flushed as it
+    comes, the file put on disk at every step end). A step a resumed
+    simulated run executes again (``stored``) is not written."""
+
+    def __init__(self, writer: RunWriter):
+        self.writer = writer
+        self.step: StepWriter | None = None
+
+    def __call__(self, event: Event) -> None:
+        w = self.writer
+        match event:
+            case TableBlock(states=states):
+                if self.step is not None:
+                    self.step.add_table(states)
+            case ImuBlock(imu=name, samples=samples):
+                if self.step is not None:
+                    self.step.add_imu(name, samples)
+            case StepStarted(step=step, t=t, mounts=mounts, stored=stored):
+                self.step = None if stored else w.begin_step(step, mounts)
+                if self.step is not None:
+                    self.step.set(t_start=t)
+            case StepTimes(record_start=start, record_end=end, settled_at=settled):
+                if self.step is not None:
+                    self.step.set(record_start=start, record_end=end, **({} if settled is None else {"settled_at": settled}))
+            case StepFinished(status=status, t=t):
+                if self.step is not None:  # a finish that fails keeps the step, for the incomplete one after it
+                    self.step.finish(status, t_end=t)
+                    self.step = None
+                    if status == "complete":
+                        w.step_completed()
+            case LinkStatistics(counters=counters):
+                w.set_link_statistics(counters)
+            case RunStarted(t=t):
+                w.start(t)
+            case RunFinished(status=status, reason=reason, table_stopped=stopped, stopped_by=by):
+                w.finish(status, reason, table_stopped=stopped, stopped_by=by)
 
 
 @dataclass(frozen=True)

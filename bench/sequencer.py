@@ -1,13 +1,15 @@
-"""The sequencer: runs a compiled plan on a station and streams it to a run file.
+"""The sequencer: runs a compiled plan on a station and tells its event stream.
 
 Every step commands the table, waits until the table has held its target
 within the step's tolerance for the settle time, then records for the step's
 duration. Samples are drained from every device on every tick and all of
-them are stored with the step that was running, motion included, so no
-sample is ever dropped; the step's ``record_start``/``record_end`` say which
-part is the measurement. Whatever happens, the ``finally`` path commands the
-table to stop and waits for it, and the run file ends marked for what
-happened (complete, or aborted with the reason).
+them are published with the step that was running, motion included, so no
+sample is ever dropped; the step's ``StepTimes`` say which part is the
+measurement. Whatever happens, the ``finally`` path commands the table to
+stop and waits for it, and the run ends with ``RunFinished`` saying what
+happened (complete, or aborted with the reason). What becomes of the events
+is the subscribers' business (:mod:`bench.events`): the run store writes
+them, nothing here touches a file.
 """
 
 from __future__ import annotations
@@ -22,10 +24,10 @@ import numpy as np
 from analysis.kinematics import wrap_angle
 from bench.assembly import Station
 from bench.operator import Operator, OperatorCancelled
-from bench.plan import Plan, PlanStep
-from bench.progress import Progress
-from bench.runstore import RunWriter, RunWriteError, StepWriter
-from common.errors import BenchError, DeviceError, StepTimeout
+from bench.events import (EventStream, Fault, ImuBlock, LinkStatistics, RunFinished, RunStarted, StepFinished, StepStarted,
+                          StepTimes, TableBlock)
+from bench.plan import Plan, PlanStep, PositionStep, PromptStep, RateStep, WaitStep
+from common.errors import BenchError, DeviceError, RunWriteError, StepTimeout
 from drivers.features import DescribesFaults
 from drivers.table.protocol import FAULT_FLAGS, AxisFlag, TableStates
 
@@ -84,10 +86,10 @@ class SettleTracker:
     difference), rate steps the rate axis' rate against the commanded rate.
     """
 
-    def __init__(self, step: PlanStep, axis_names: tuple[str, ...]):
+    def __init__(self, step: PositionStep | RateStep, axis_names: tuple[str, ...]):
         self.step = step
-        self.axis = axis_names.index(step.rate_axis) if step.kind == "rate" else None
-        self.targets = np.array(step.targets) if step.kind == "position" else None
+        self.axis = axis_names.index(step.rate_axis) if isinstance(step, RateStep) else None
+        self.targets = np.array(step.targets) if isinstance(step, PositionStep) else None
         self.since: float | None = None
 
     def update(self, states: TableStates) -> float | None:
@@ -110,23 +112,26 @@ class SettleTracker:
 
 
 class Sequencer:
-    def __init__(self, plan: Plan, station: Station, writer: RunWriter, operator: Operator, progress: Progress | None = None,
-                 stop: StopRequest | None = None, fast_forward: bool = False):
-        """``writer.first_step`` > 0 resumes an interrupted run there. Steps
-        before it are skipped (their fixture changes applied), or, with
-        ``fast_forward`` (a simulated station), executed again unrecorded so
-        the simulation reaches the state the interrupted run had."""
+    def __init__(self, plan: Plan, station: Station, operator: Operator, events: EventStream,
+                 stop: StopRequest | None = None, first_step: int = 0, fast_forward: bool = False):
+        """Run ``plan`` on ``station``, publishing what happens to ``events``
+        (:mod:`bench.events`). ``first_step`` > 0 resumes an interrupted run
+        there: steps before it are skipped (their fixture changes applied),
+        or, with ``fast_forward`` (a simulated station), executed again and
+        published as ``stored`` so the simulation reaches the state the
+        interrupted run had."""
         self.plan = plan
+        self.events = events
+        self.first_step = first_step
         self.fast_forward = fast_forward
         self.stop = stop or StopRequest()
         self.station = station
-        self.writer = writer
         self.operator = operator
-        self.progress = progress or Progress(len(plan.steps), plan.estimated_duration, enabled=False)
         self.clock = station.clock
         self.axis_names = station.config.table.axis_names
         self.mounts = {name: rot.as_matrix() for name, rot in plan.initial_mounts.items()}
-        self.current: StepWriter | None = None
+        self.current: PlanStep | None = None  # the step started and not yet finished
+        self.completed = first_step
         self._last_sample: dict[str, float] = {}  # bench time of each IMU's last sample (set when the run starts)
         self._last_state = 0.0
         periods = [1.0 / station.config.table.state_rate_hz] + [1.0 / i.sample_rate_hz for i in station.config.imus]
@@ -138,14 +143,14 @@ class Sequencer:
         try:
             # silence is measured from now: a resumed hardware run's clock does not start at 0
             started = self.clock.now()
-            self.writer.start(started)
+            self.events.publish(RunStarted(started, self.first_step))
             self._last_sample = dict.fromkeys(self.station.imus, started)
             self._last_state = started
             for imu in self.station.imus.values():
                 imu.start()
             for step in self.plan.steps:
-                if step.index < self.writer.first_step and not self.fast_forward:
-                    self._skip(step)
+                if step.index < self.first_step and not self.fast_forward:
+                    self._apply_fixture(step)
                 else:
                     self._run_step(step)
             status = "complete"
@@ -153,10 +158,10 @@ class Sequencer:
             reason, stopped_by = self.stop.reason or "interrupted by the operator (Ctrl-C)", "operator"
         except Interrupted as exc:
             reason, stopped_by = str(exc), "operator"
-        except RunWriteError as exc:
-            reason = str(exc)
         except OperatorCancelled as exc:
             reason, stopped_by = f"{type(exc).__name__}: {exc}", "operator"
+        except RunWriteError as exc:  # the run store could not keep a sample: its message says why
+            reason = str(exc)
         except BenchError as exc:
             reason = f"{type(exc).__name__}: {exc}"
         except Exception as exc:  # a bug must still leave the table stopped and the data stored
@@ -164,56 +169,55 @@ class Sequencer:
             reason = f"unexpected {type(exc).__name__}: {exc}"
         finally:
             self.stop.tearing_down = True
+            if reason:
+                self._publish_quietly(Fault(reason, stopped_by))
             stopped = self._stop_table()
             self._close_devices()
             if self.current is not None:
-                self.current.finish("incomplete", t_end=self.clock.now())
-            self._store_link_statistics()
-            self.writer.finish(status, reason, table_stopped=stopped, stopped_by="" if status == "complete" else stopped_by)
-            self.progress.close()
-        if self.writer.broken:  # what the file says is what it held when the disk gave out
-            status, reason = "aborted", reason or str(self.writer.failure)
+                self.events.publish(StepFinished(self.current.index, "incomplete", self.clock.now()))
+                self.current = None
+            self._link_statistics()
+            self.events.publish(RunFinished(status, reason, stopped, "" if status == "complete" else stopped_by))
         if reason:
             log.error("run aborted: %s", reason)
-        return RunResult(status, reason, self.writer.completed, stopped)
+        return RunResult(status, reason, self.completed, stopped)
 
     def _run_step(self, step: PlanStep) -> None:
         self.station.begin_step(step)
-        self.current = w = self.writer.begin_step(step, self.mounts)
         t0 = self.clock.now()
-        w.set(t_start=t0)
-        self.progress.step(step.index, step.name, step.estimated_start, stored=step.index < self.writer.first_step)
-        record_start: float | None = None
+        self.current = step
+        self.events.publish(StepStarted(step, t0, dict(self.mounts), stored=step.index < self.first_step))
         tracker = None
-        if step.kind == "position":
-            self.station.table.move_to(dict(zip(self.axis_names, step.targets)))
-            tracker = SettleTracker(step, self.axis_names)
-        elif step.kind == "rate":
-            self.station.table.set_rate(step.rate_axis, step.rate, step.acceleration)
-            tracker = SettleTracker(step, self.axis_names)
-        elif step.kind == "wait":
+        match step:
+            case PositionStep():
+                self.station.table.move_to(dict(zip(self.axis_names, step.targets)))
+                tracker = SettleTracker(step, self.axis_names)
+            case RateStep():
+                self.station.table.set_rate(step.rate_axis, step.rate, step.acceleration)
+                tracker = SettleTracker(step, self.axis_names)
+            case WaitStep():
+                pass
+            case PromptStep():
+                self.stop.blocking = True
+                try:
+                    self.operator.confirm(step.message)
+                finally:
+                    self.stop.blocking = False
+                self._apply_fixture(step)
+            case _:
+                raise TypeError(f"the sequencer cannot run a {type(step).__name__}")
+        record_start: float | None = None
+        if tracker is None:  # nothing moves: the measurement starts with the step
             record_start = t0
-        else:
-            self.stop.blocking = True
-            try:
-                self.operator.confirm(step.message)
-            finally:
-                self.stop.blocking = False
-            for name, mount in step.fixture:
-                self.station.apply_fixture(name, mount)
-                self.mounts[name] = mount.as_matrix()
-            record_start = t0
-        if record_start is not None:
-            w.set(record_start=record_start, record_end=record_start + step.record)
+            self.events.publish(StepTimes(record_start, record_start + step.record))
         while True:
-            states = self._poll(w)
+            states = self._poll()
             self.stop.check()
             now = self.clock.now()
             if record_start is None:
                 record_start = tracker.update(states)
                 if record_start is not None:
-                    w.set(settled_at=record_start - step.settle_time, record_start=record_start,
-                          record_end=record_start + step.record)
+                    self.events.publish(StepTimes(record_start, record_start + step.record, record_start - step.settle_time))
                 elif now - t0 > step.settle_timeout:
                     raise StepTimeout(
                         f"step {step.index} ({step.name}): the table did not settle within "
@@ -221,38 +225,36 @@ class Sequencer:
                     )
             if record_start is not None and self._have_data_until(record_start + step.record):
                 break
-            self.progress.update(now - t0, step.estimated_duration)
             if record_start is None:
                 dt = min(self.clock.tick, SETTLE_TICK)
             else:
                 dt = min(self.clock.tick, max(record_start + step.record - now, 0.0) + self._slowest_period)
             self.clock.sleep(dt)
-        w.finish("complete", t_end=self.clock.now())
-        self.current = None
-        self._store_link_statistics()
-        self.writer.step_completed()
+        self._link_statistics()
+        self.events.publish(StepFinished(step.index, "complete", self.clock.now()))
+        self.current = None  # only now: a step whose end could not be stored is finished as incomplete
+        if step.index >= self.first_step:
+            self.completed += 1
 
-    def _skip(self, step: PlanStep) -> None:
-        """A step the interrupted run completed: only its fixture change still holds."""
-        for name, mount in step.fixture:
+    def _apply_fixture(self, step: PlanStep) -> None:
+        """The mounts a step changes (a skipped step's still hold on a resume)."""
+        for name, mount in step.fixture_changes:
             self.station.apply_fixture(name, mount)
             self.mounts[name] = mount.as_matrix()
 
     # -- data ------------------------------------------------------------------------------------
-    def _poll(self, w: StepWriter | None) -> TableStates:
+    def _poll(self) -> TableStates:
         """Drain the table and every IMU into the running step; check faults."""
         states = self.station.table.read_states()
         if len(states):
             self._last_state = float(states.time[-1])
-        if w is not None:
-            w.add_table(states)
+            self.events.publish(TableBlock(states))
         now = self.clock.now()
         for name, imu in self.station.imus.items():
             samples = imu.read()
             if len(samples):
                 self._last_sample[name] = float(samples.time[-1])
-                if w is not None:
-                    w.add_imu(name, samples)
+                self.events.publish(ImuBlock(name, samples))
             elif now - self._last_sample[name] > max(1.0, 20.0 / imu.sample_rate_hz) + self.clock.tick:
                 raise DeviceError(f"IMU {name} has sent no sample since t = {self._last_sample[name]:.3f} s")
         faults = states.flags & np.uint16(FAULT_FLAGS) if len(states) else None
@@ -267,11 +269,16 @@ class Sequencer:
     def _have_data_until(self, t: float) -> bool:
         return self._last_state >= t - 1e-9 and all(last >= t - 1e-9 for last in self._last_sample.values())
 
-    def _store_link_statistics(self) -> None:
+    def _link_statistics(self) -> None:
+        self._publish_quietly(LinkStatistics(self.station.link_statistics()), "the link statistics")
+
+    def _publish_quietly(self, event, what: str = "") -> None:
+        """Publish where a failure must not become the run's: counters are
+        diagnostics, and a fault is already the reason the run ends."""
         try:
-            self.writer.set_link_statistics(self.station.link_statistics())
-        except Exception as exc:  # counters are diagnostics: never the reason a run fails
-            log.error("could not store the link statistics: %s", exc)
+            self.events.publish(event)
+        except Exception as exc:
+            log.error("could not store %s: %s", what or type(event).__name__, exc)
 
     # -- teardown --------------------------------------------------------------------------------
     def _stop_table(self) -> bool:
@@ -290,10 +297,13 @@ class Sequencer:
                 log.error("lost the table while it was stopping: %s", exc)
                 return False
             if self.current is not None:
-                self.current.add_table(states)
+                if len(states):
+                    self.events.publish(TableBlock(states))
                 for name, imu in self.station.imus.items():
                     try:
-                        self.current.add_imu(name, imu.read())
+                        samples = imu.read()
+                        if len(samples):
+                            self.events.publish(ImuBlock(name, samples))
                     except Exception as exc:  # the IMU's fault is already the run's; the table still must stop
                         log.warning("IMU %s while the table was stopping: %s", name, exc)
             if len(states) and np.all(np.abs(states.rate[-1]) < STOPPED_RATE) and not (states.flags[-1] & AxisFlag.MOVING).any():

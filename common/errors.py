@@ -44,3 +44,8 @@ class StepTimeout(DeviceError):
 
 class RunFileError(BenchError):
     """A run file that cannot be read as a bench run."""
+
+
+class RunWriteError(RunFileError):
+    """The run file cannot take more data: a full disk, a file-size limit, an
+    I/O error. The message starts ``disk full:`` when it ran out of room."""

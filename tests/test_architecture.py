@@ -49,3 +49,16 @@ def test_the_rule_sees_imports_inside_functions(tmp_path):
     module = tmp_path / "m.py"
     module.write_text("import numpy\n\ndef f():\n    from bench.runstore import RunReader\n")
     assert list(project_imports(module)) == [(4, "bench")]
+
+
+def test_only_the_run_store_touches_hdf5():
+    """The sequencer publishes events and the run store writes them: no other module imports h5py."""
+    users = []
+    for package in ALLOWED:
+        for module in sorted((ROOT / package).rglob("*.py")):
+            for node in ast.walk(ast.parse(module.read_text(), filename=str(module))):
+                names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                    [node.module] if isinstance(node, ast.ImportFrom) and node.module else [])
+                if any(n.split(".")[0] == "h5py" for n in names):
+                    users.append(str(module.relative_to(ROOT)))
+    assert sorted(set(users)) == ["bench/runstore.py"]

@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from bench.attitude import solve_attitude
 from bench.plan import compile_plan
-from bench.procedure import load_procedure
+from bench.procedure import PositionSpec, PromptSpec, load_procedure
 from bench.station import load_station
 from tests.conftest import ONE_AXIS, PROCEDURES, with_axes
 
@@ -248,9 +248,9 @@ def test_every_shipped_attitude_is_solved_wherever_a_two_axis_table_can_reach_it
     st = two_axis(station_text, write, table)
     mount = st.imus[0].mount
     for spec in load_procedure(PROCEDURES / name).steps:
-        if spec.fixture is not None:
+        if isinstance(spec, PromptSpec) and spec.fixture is not None:
             mount = spec.fixture[1]
-        if spec.attitude is None:
+        if not isinstance(spec, PositionSpec) or spec.attitude is None:
             continue
         up = spec.attitude.body_to_level().inv().apply([0.0, 0.0, 1.0])
         solved = solve_attitude(st.chain, st.table.axes, mount, spec.attitude, np.zeros(2))

@@ -262,10 +262,11 @@ def test_stop_request_stops_at_the_next_tick_and_never_cuts_teardown_short(write
     request = StopRequest()
     station.stop_request = request
     prepare(station)
-    from bench.runstore import RunMeta, RunWriter
+    from bench.events import EventStream
+    from bench.runstore import RunMeta, RunRecorder, RunWriter
     from bench.sequencer import Sequencer
 
     writer = RunWriter(tmp_path / "r.h5", plan, RunMeta("r", "sim", "0"))
-    result = Sequencer(plan, station, writer, AutoOperator(), stop=request).run()
+    result = Sequencer(plan, station, AutoOperator(), EventStream((RunRecorder(writer),)), stop=request).run()
     assert result.status == "aborted" and result.reason == "interrupted by the operator (Ctrl-C)" and result.table_stopped
     assert read_run_info(tmp_path / "r.h5").steps[-1].t_end < 10.0

@@ -38,8 +38,8 @@ def test_the_2axis_calibration_plans_every_rate_about_each_imu_axis_on_the_turn_
     assert sum(s.kind == "position" and s.record == 10.0 for s in plan.steps) == 27
     mount, targets, body_rates = st.imus[0].mount, None, {}
     for s in plan.steps:
-        if s.fixture:
-            mount = s.fixture[0][1]
+        if s.fixture_changes:
+            mount = s.fixture_changes[0][1]
         elif s.kind == "position":
             targets = s.targets
         elif s.kind == "rate":

@@ -22,7 +22,7 @@ accelerometer 0.5 mg, 1 s, 0.00027 g/sqrt(Hz)), ``white`` (the densities only),
 ``rrw-x`` (paper plus K = 20 deg/h/sqrt(h) on gyro x), ``flicker-y`` (paper plus
 B = 10.8 deg/h on gyro y).
 
-    python tests/benchmarks/noise_coverage.py [--seeds 30] [--seconds 7200] [--rate 1000] [--jobs 2] [--scenarios rrw-x,...]
+    python tests/benchmarks/noise_coverage.py [--seeds 30] [--first-seed 0] [--seconds 7200] [--rate 1000] [--jobs 2] [--scenarios rrw-x,...]
 
 Exits non-zero if a target is missed. Figures in docs/noise.md.
 """
@@ -107,6 +107,7 @@ def one(job: tuple[str, int, float, float]) -> list[dict]:
 def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seeds", type=int, default=30)
+    parser.add_argument("--first-seed", type=int, default=0, help="the first seed (new seeds give independent records)")
     parser.add_argument("--seconds", type=float, default=7200.0)
     parser.add_argument("--rate", type=float, default=1000.0)
     parser.add_argument("--jobs", type=int, default=2)
@@ -115,13 +116,15 @@ def main() -> int:
     scenarios = tuple(args.scenarios.split(","))
     if not set(scenarios) <= set(SCENARIOS):
         parser.error(f"--scenarios: expected a subset of {', '.join(SCENARIOS)}")
-    jobs = [(s, seed, args.rate, args.seconds) for s in scenarios for seed in range(args.seeds)]
+    jobs = [(s, seed, args.rate, args.seconds) for s in scenarios for seed in range(args.first_seed, args.first_seed + args.seeds)]
     with ProcessPoolExecutor(args.jobs) as pool:
         rows = [r for batch in pool.map(one, jobs) for r in batch]
-    print(f"{args.seeds} seeds x {len(scenarios)} scenarios ({', '.join(scenarios)}), {args.seconds:g} s at {args.rate:g} Hz, six channels each\n")
+    print(f"{args.seeds} seeds (from {args.first_seed}) x {len(scenarios)} scenarios ({', '.join(scenarios)}), {args.seconds:g} s at {args.rate:g} Hz, six channels each\n")
     ok = True
     # the coverage of n estimates is itself uncertain: its binomial standard error is printed beside it
-    print(f"{'term':<18} {'estimated':>9} {'within 1 sigma':>15} {'within 2 sigma':>15} {'median |error|':>15} {'s.e. (1 sigma)':>15}")
+    # and the z-scores' mean and standard deviation (0 and 1 for a right sigma), a finer test of its width
+    print(f"{'term':<18} {'estimated':>9} {'within 1 sigma':>15} {'within 2 sigma':>15} {'median |error|':>15} {'s.e. (1 sigma)':>15}"
+          f" {'z mean':>7} {'z std':>6}")
     for name in ("random_walk", "gm_sigma", "gm_tau", "rate_random_walk", "bias_instability"):
         z, rel = [], []
         have = [r for r in rows if r["truth"][name] > 0]
@@ -140,7 +143,7 @@ def main() -> int:
         w1, w2 = np.mean(np.abs(z) < 1), np.mean(np.abs(z) < 2)
         ok &= abs(w1 - 0.683) <= 0.05 and abs(w2 - 0.954) <= 0.05
         print(f"{name:<18} {len(z):>4} / {len(have):<4} {100 * w1:14.1f}% {100 * w2:14.1f}% {100 * np.median(rel):14.2f}% "
-              f"{100 * math.sqrt(0.683 * 0.317 / len(z)):14.1f}%")
+              f"{100 * math.sqrt(0.683 * 0.317 / len(z)):14.1f}% {z.mean():7.2f} {z.std(ddof=1) if len(z) > 1 else math.nan:6.2f}")
     absent = [(r, name) for r in rows for name in REPORTED if r["truth"][name] == 0 and name != "gm_tau"]
     spurious = [(r, name) for r, name in absent if r["terms"][name][0] == "estimated"]
     confident = [(r, name) for r, name in spurious if r["terms"][name][1] > 2 * r["terms"][name][2]]

@@ -35,7 +35,8 @@ from bench.plan import compile_plan
 from bench.procedure import load_procedure
 from bench.resume import resume_point
 from bench.runner import run_plan
-from bench.runstore import RunWriter
+from bench.events import EventStream
+from bench.runstore import RunRecorder, RunWriter
 from bench.sequencer import Sequencer
 from bench.station import load_station
 from common.clock import VirtualClock
@@ -69,7 +70,8 @@ def resumed_run(config, seed: int, k: int, gap: float, true_times: bool, out: Pa
     second = build_station(replace(config, imus=(replace(imu, truth=jumped), *config.imus[1:])), seed + 100_000,
                            clock)  # other noise, as after minutes of drift
     writer = RunWriter.resume(outcome.path, point.plan, point.first_step, "benchmark")
-    assert Sequencer(point.plan, second, writer, AutoOperator()).run().status == "complete"
+    events = EventStream((RunRecorder(writer),))
+    assert Sequencer(point.plan, second, AutoOperator(), events, first_step=point.first_step).run().status == "complete"
     second.close()
     steps = run_step_means(outcome.path)["imu1"]
     truth = config.imus[0].truth
