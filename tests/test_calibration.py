@@ -110,6 +110,7 @@ def _beyond_two_sigma(seed: int) -> np.ndarray:
     return np.abs(err) > 2 * sigma
 
 
+@pytest.mark.slow
 def test_monte_carlo_two_sigma_exceedance_is_gaussian():
     """24 simulated units of the paper's IMU through the shipped calibration:
     the fraction of the 27 parameters beyond 2 sigma is close to 4.6 %."""

@@ -1,6 +1,6 @@
-"""SIGKILL a real `bench run` (in-process simulation) at random moments, 20
-times: the file opens, holds every step completed before the kill intact,
-says `running`, `bench runs` calls it interrupted, and `bench run --resume`
+"""SIGKILL a real `bench run` (in-process simulation) at random moments of
+the run, 4 times (20 under the `slow` marker): the file opens, holds every
+step completed before the kill intact, says `running`, `bench runs` calls it interrupted, and `bench run --resume`
 finishes it into exactly the run an uninterrupted process makes with the same
 seed. (tests/benchmarks/kill_safety.py runs the same harness 100 times.)"""
 
@@ -10,32 +10,36 @@ import random
 import signal
 import time
 
+import pytest
+
 from tests.benchmarks.kill_safety import (
     PROCEDURE,
     bench,
     kill_and_resume,
     reference_run,
+    run_seconds,
     start_run,
 )
 
-KILLS = 20
 
-
-def test_killed_runs_keep_their_steps_and_resume_to_the_uninterrupted_run(tmp_path):
+@pytest.mark.parametrize("kills", [4, pytest.param(20, marks=pytest.mark.slow)])
+def test_killed_runs_keep_their_steps_and_resume_to_the_uninterrupted_run(tmp_path, kills):
     procedure = tmp_path / "kill-test.yaml"
     procedure.write_text(PROCEDURE)
     reference, created, ended = reference_run(procedure, tmp_path)
+    # the kills land between the file's creation and the end of the run in it, not in the report written after
+    run_end = min(created + run_seconds(next((tmp_path / "reference").glob("*.h5"))), ended)
     rng = random.Random(2026)
     outcomes = []
-    for _ in range(KILLS):
-        o = kill_and_resume(procedure, tmp_path, rng.uniform(created, ended), reference)
+    for _ in range(kills):
+        o = kill_and_resume(procedure, tmp_path, rng.uniform(created, run_end), reference)
         outcomes.append(o)
         if o.file:
             assert o.opens and o.intact, o
             assert o.resumed in ("", "ok"), o
             assert o.equal, o
     interrupted = [o for o in outcomes if o.status == "running"]
-    assert len(interrupted) >= KILLS // 3, outcomes  # the kills did land while steps were running
+    assert len(interrupted) >= kills // 3, outcomes  # the kills did land while steps were running
     assert any(o.complete_steps > 0 for o in interrupted)
 
 

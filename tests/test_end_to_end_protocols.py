@@ -71,6 +71,7 @@ def virtual_bench(tmp_path, monkeypatch):
     assert sorted(os.listdir(runtime / "imu-bench")) == ["lock"]  # links and instance.json removed
 
 
+@pytest.mark.slow
 def test_calibration_over_modbus_and_stim300_matches_in_process(virtual_bench, tmp_path):
     hw = _bench("run", str(PROCEDURE), "--station", str(virtual_bench), "--out", str(tmp_path / "hw"), "-q", timeout=400)
     assert hw.returncode == 0, hw.stdout + hw.stderr
@@ -99,6 +100,7 @@ def test_calibration_over_modbus_and_stim300_matches_in_process(virtual_bench, t
     assert {k: v for k, v in replay_doc.items() if k != "run_id"} == {k: v for k, v in hw_doc.items() if k != "run_id"}
 
 
+@pytest.mark.slow
 def test_a_killed_hardware_run_resumes_on_the_virtual_bench(virtual_bench, tmp_path):
     """SIGKILL `bench run` mid-procedure on the real drivers: the controller's
     watchdog stops the table; `--resume` resets the trip, continues at the step

@@ -117,8 +117,18 @@ def kill_and_resume(procedure: Path, work: Path, delay: float, reference: dict) 
     return outcome
 
 
+def run_seconds(path: Path) -> float:
+    """Wall-clock seconds from a run file's creation to its run's end (its UTC stamps)."""
+    from datetime import datetime
+
+    with h5py.File(path, "r") as f:
+        created, ended = (datetime.fromisoformat(str(f.attrs[k]).replace("Z", "+00:00")) for k in ("created_utc", "ended_utc"))
+    return (ended - created).total_seconds()
+
+
 def reference_run(procedure: Path, work: Path) -> tuple[dict, float, float]:
-    """The uninterrupted run's data, when its file appeared and when the process ended (s after start)."""
+    """The uninterrupted run's data, when its file appeared and when the process ended (s after start);
+    ``run_seconds`` of its file says when within that the run itself ended (the rest is the report)."""
     t0 = time.monotonic()
     proc = start_run(procedure, work / "reference")
     created = None
