@@ -26,13 +26,14 @@ from tests.benchmarks.kill_safety import (
 def test_killed_runs_keep_their_steps_and_resume_to_the_uninterrupted_run(tmp_path, kills):
     procedure = tmp_path / "kill-test.yaml"
     procedure.write_text(PROCEDURE)
-    reference, created, ended = reference_run(procedure, tmp_path)
-    # the kills land between the file's creation and the end of the run in it, not in the report written after
-    run_end = min(created + run_seconds(next((tmp_path / "reference").glob("*.h5"))), ended)
+    reference, _, _ = reference_run(procedure, tmp_path)
+    # the kills land between the file's appearance and the end of the run in it (not in the report written
+    # after it), timed from the file so that a loaded machine's slower start does not move them
+    run = run_seconds(next((tmp_path / "reference").glob("*.h5")))
     rng = random.Random(2026)
     outcomes = []
     for _ in range(kills):
-        o = kill_and_resume(procedure, tmp_path, rng.uniform(created, run_end), reference)
+        o = kill_and_resume(procedure, tmp_path, rng.uniform(0.0, run), reference, from_file=True)
         outcomes.append(o)
         if o.file:
             assert o.opens and o.intact, o

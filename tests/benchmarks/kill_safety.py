@@ -85,11 +85,16 @@ class KillOutcome:
     equal: bool | None = None
 
 
-def kill_and_resume(procedure: Path, work: Path, delay: float, reference: dict) -> KillOutcome:
+def kill_and_resume(procedure: Path, work: Path, delay: float, reference: dict, from_file: bool = False) -> KillOutcome:
+    """SIGKILL a run ``delay`` s after its process started (``from_file``: after its run
+    file appeared, which a loaded machine delays by more than the run lasts), then
+    check and resume what it left."""
     from bench.runstore import check_run
 
     out = work / f"kill-{delay:.3f}-{random.getrandbits(24):06x}"
     proc = start_run(procedure, out)
+    while from_file and proc.poll() is None and not list(out.glob("*.h5")):
+        time.sleep(0.002)
     time.sleep(delay)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
