@@ -28,6 +28,7 @@ leaves a smooth integrand for log-spaced panels. Pure numpy.
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import lru_cache
 
 import numpy as np
 
@@ -92,19 +93,40 @@ def expected_avar(m: np.ndarray, spectrum: Spectrum) -> np.ndarray:
     return np.array(out)
 
 
-def _pair(m: float, p: float, spectrum: Spectrum) -> float:
-    """int_0^{1/2} G_m G_p S^2 dnu for m <= p."""
-    s2 = lambda nu: spectrum(nu) ** 2  # noqa: E731
+def _pair_rule(m: float, p: float) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes and weights, the filters' gains included, of
+    ``int_0^{1/2} G_m G_p S^2 dnu = sum(weights * S(nodes)^2)`` for m <= p."""
     near = p <= 8.0 * m
     exact_to = min(C / (m if near else p), 0.5)
+    nodes, weights = [], []
     nu, w = _linear(0.0, exact_to, 0.5 / p)
-    total = float(np.sum(w * haar_gain(m, nu) * haar_gain(p, nu) * s2(nu)))
+    nodes.append(nu)
+    weights.append(w * haar_gain(m, nu) * haar_gain(p, nu))
     if not near:  # the slower filter averaged (3/8), the faster one exact
         nu, w = _linear(exact_to, min(C / m, 0.5), 0.5 / m)
-        total += float(np.sum(w * haar_gain(m, nu) * 0.375 * _envelope(p, nu) * s2(nu)))
+        nodes.append(nu)
+        weights.append(w * haar_gain(m, nu) * 0.375 * _envelope(p, nu))
     nu, w = _logarithmic(min(C / m, 0.5), 0.5)
-    total += float(np.sum(w * _mean_product(p / m) * _envelope(m, nu) * _envelope(p, nu) * s2(nu)))
-    return total
+    nodes.append(nu)
+    weights.append(w * _mean_product(p / m) * _envelope(m, nu) * _envelope(p, nu))
+    return np.concatenate(nodes), np.concatenate(weights)
+
+
+@lru_cache(maxsize=2)  # ~55 MB each for 93 taus
+def _rules(pairs: tuple[tuple[float, float], ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rules of every pair, end to end, and where each pair's starts: the
+    same for every channel of a record and every model fitted to it (they do
+    not depend on the spectrum), so the spectrum is evaluated once per
+    covariance, on all nodes together."""
+    rules = [_pair_rule(m, p) for m, p in pairs]
+    starts = np.cumsum([0] + [len(nu) for nu, _ in rules[:-1]])
+    return np.concatenate([nu for nu, _ in rules]), np.concatenate([w for _, w in rules]), starts
+
+
+def _pairs(pairs: list[tuple[float, float]], spectrum: Spectrum) -> np.ndarray:
+    """``int_0^{1/2} G_m G_p S^2 dnu`` for each pair (m, p), m <= p."""
+    nu, w, starts = _rules(tuple(pairs))
+    return np.add.reduceat(w * spectrum(nu) ** 2, starts)
 
 
 def avar_covariance(m: np.ndarray, n_terms: np.ndarray, spectrum: Spectrum) -> np.ndarray:
@@ -114,18 +136,16 @@ def avar_covariance(m: np.ndarray, n_terms: np.ndarray, spectrum: Spectrum) -> n
     (sample units); in the square of the Allan variance's unit."""
     m = np.asarray(m, dtype=float)
     n_terms = np.asarray(n_terms, dtype=float)
-    k = len(m)
-    out = np.empty((k, k))
-    for i in range(k):
-        for j in range(i, k):
-            lo, hi = sorted((m[i], m[j]))
-            out[i, j] = out[j, i] = _pair(lo, hi, spectrum) / max(n_terms[i], n_terms[j])
+    i, j = np.triu_indices(len(m))
+    values = _pairs([tuple(sorted((float(m[a]), float(m[b])))) for a, b in zip(i, j)], spectrum)
+    out = np.empty((len(m), len(m)))
+    out[i, j] = out[j, i] = values / np.maximum(n_terms[i], n_terms[j])
     return out
 
 
 def avar_variance(m: np.ndarray, n_terms: np.ndarray, spectrum: Spectrum) -> np.ndarray:
     """The diagonal of :func:`avar_covariance` alone (k,)."""
-    return np.array([_pair(float(mk), float(mk), spectrum) / float(nk) for mk, nk in zip(m, n_terms)])
+    return _pairs([(float(mk), float(mk)) for mk in m], spectrum) / np.asarray(n_terms, dtype=float)
 
 
 def model_edf(m: np.ndarray, n_terms: np.ndarray, spectrum: Spectrum) -> np.ndarray:

@@ -28,6 +28,11 @@ def wrap_angle(angle):
     return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
 
 
+def skew(v: np.ndarray) -> np.ndarray:
+    """The cross-product matrix: ``skew(v) @ u = v x u``, and ``u @ skew(v) = u x v`` for rows ``u``."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
 def axis_vector(name: str) -> np.ndarray:
     """Unit vector for ``'+x'``, ``'-y'``, ``'z'`` ... (sign optional)."""
     name = name.strip()
@@ -80,17 +85,40 @@ class AxisChain:
     def platform_to_enu_matrix(self, angles: np.ndarray) -> np.ndarray:
         return self.base_to_enu().as_matrix() @ self.platform_to_base_matrix(angles)
 
+    def in_platform(self, angles: np.ndarray, base_vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Vectors fixed in the base, ``base_vectors`` (k, 3) in base
+        coordinates, and every table axis, in platform coordinates at each
+        sample, component-major: ``(vectors (k, 3, N), axes (n, 3, N))``.
+
+        Each vector is turned back through the chain axis by axis
+        (Rodrigues), never through 3x3 matrices per sample: an axis whose
+        angle does not change over the block costs one rotation, so a block
+        with one axis turning costs a few multiply-adds per sample. Samples
+        are the last, contiguous axis, so that per-sample factors broadcast
+        along whole rows (numpy is several times slower broadcasting over a
+        trailing axis of length 3).
+        """
+        angles = np.atleast_2d(angles)
+        k, n_samples = len(base_vectors), len(angles)
+        carried = np.empty((k + self.n, 3, n_samples))
+        carried[:k] = np.asarray(base_vectors, dtype=float)[:, :, None]
+        for i in range(self.n):
+            a = self.axes[i]
+            theta = angles[:, i]
+            v = carried[: k + i]
+            if not np.ptp(theta):
+                # one angle over the block: one matrix, R^T v
+                v[:] = np.einsum("ji,mjn->min", Rotation.from_rotvec(theta[0] * a).as_matrix(), v)
+            else:
+                along = a[:, None] * np.einsum("j,mjn->mn", a, v)[:, None, :]
+                # R(a, theta)^T v = v cos - (a x v) sin + a (a . v)(1 - cos)
+                v[:] = (v - along) * np.cos(theta) + np.einsum("ij,mjn->min", skew(a), v) * -np.sin(theta) + along
+            carried[k + i] = a[:, None]  # axis i has the same coordinates in frames i - 1 and i
+        return carried[:k], carried[k:]
+
     def axes_in_platform(self, angles: np.ndarray) -> np.ndarray:
         """Direction of every table axis in platform coordinates, shape (N, n, 3)."""
-        matrices = self._axis_matrices(angles)
-        n_samples = len(matrices[0])
-        out = np.empty((n_samples, self.n, 3))
-        inner: np.ndarray | None = None  # product R_{i+1} ... R_n
-        for i in range(self.n - 1, -1, -1):
-            # inner^T @ axis, batched
-            out[:, i] = self.axes[i] if inner is None else np.einsum("nji,j->ni", inner, self.axes[i])
-            inner = matrices[i] if inner is None else matrices[i] @ inner
-        return out
+        return self.in_platform(angles, np.empty((0, 3)))[1].transpose(2, 0, 1)
 
     def motion(self, angles: np.ndarray, rates: np.ndarray, accelerations: np.ndarray | None = None):
         """Platform angular velocity and acceleration relative to the base.
@@ -100,20 +128,27 @@ class AxisChain:
         of the platform-frame components of ``omega``, which equals the
         platform-frame components of the base-frame angular acceleration.
         """
-        rates = np.atleast_2d(rates)
-        a = self.axes_in_platform(angles)
-        per_axis = a * rates[:, :, None]  # angular velocity contributed by each axis
-        omega = per_axis.sum(axis=1)
+        omega, alpha = self.motion_of_axes(self.in_platform(angles, np.empty((0, 3)))[1], rates, accelerations)
+        return omega.T, None if alpha is None else alpha.T
+
+    def motion_of_axes(self, axes: np.ndarray, rates: np.ndarray, accelerations: np.ndarray | None = None):
+        """:meth:`motion` from the axes in platform coordinates, component-major
+        (n, 3, N) as :meth:`in_platform` gives them; returns (3, N) arrays."""
+        rates = np.atleast_2d(rates).T  # (n, N)
+        per_axis = axes * rates[:, None, :]  # angular velocity contributed by each axis
+        omega = per_axis.sum(axis=0)
         if accelerations is None:
             return omega, None
-        accelerations = np.atleast_2d(accelerations)
-        alpha = (a * accelerations[:, :, None]).sum(axis=1)
+        alpha = (axes * np.atleast_2d(accelerations).T[:, None, :]).sum(axis=0)
         # An axis fixed in frame i seen from the platform turns with -omega_{n/i},
         # the angular velocity of the axes inside it.
         inside = np.zeros_like(omega)
+        turning = rates.any(axis=1)
         for i in range(self.n - 1, -1, -1):
-            alpha -= np.cross(inside, per_axis[:, i])
-            inside = inside + per_axis[:, i]
+            if turning[i] and inside.any():  # the cross product is the costly part: skip the zeros
+                alpha -= np.cross(inside, per_axis[i], axis=0)
+            if turning[i]:
+                inside = inside + per_axis[i]
         return omega, alpha
 
 

@@ -47,7 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, solve_triangular
 from scipy.optimize import minimize_scalar, nnls
-from scipy.stats import chi2 as chi2_dist
+from scipy.special import chdtri  # chi-square quantiles; scipy.stats would cost 0.3 s to import
 
 from analysis.allan import RATE_TYPES, AllanDeviation, edf_overlapping
 from analysis.allan_covariance import avar_covariance, expected_avar, model_edf
@@ -415,7 +415,7 @@ def _report(problem: _Problem, problem_for, fit: _Fit, candidates, tau, dev, n_t
     dof = max(points - n_par, 1)
     # widen by the Birge ratio only where the model does not explain the data (chi2 beyond its 99th percentile):
     # with the model's own covariance, chi2 ~ dof when it does, and widening by chance would over-cover
-    birge = fit.q / dof if fit.q > chi2_dist.ppf(0.99, dof) else 1.0
+    birge = fit.q / dof if fit.q > chdtri(dof, 0.01) else 1.0
     names, cov = problem.covariance(fit)
     sig = {name: math.sqrt(max(cov[i, i], 0.0) * birge) for i, name in enumerate(names)}
 

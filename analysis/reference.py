@@ -36,22 +36,38 @@ class StepReference:
 
 
 def body_inputs(
-    chain: AxisChain, site: Site, mount: np.ndarray, lever_arm: np.ndarray, angles: np.ndarray, rates: np.ndarray
+    chain: AxisChain,
+    site: Site,
+    mount: np.ndarray,
+    lever_arm: np.ndarray,
+    angles: np.ndarray,
+    rates: np.ndarray,
+    accelerations: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """True body-frame angular rate and specific force at each table state.
+    """True body-frame angular rate relative to inertial space and specific
+    force at each table state: ``(omega rad/s, f m/s^2)``, (N, 3) each.
 
     ``angles``, ``rates`` (N, n_axes) as recorded; ``mount`` the 3x3 body to
-    platform matrix. The table's angular acceleration is taken as zero (the
-    states used are settled plateaus), so a lever arm contributes its
-    centripetal term only.
+    platform matrix. Without ``accelerations`` the table's angular
+    acceleration is taken as zero (the states used are settled plateaus), so
+    a lever arm contributes its centripetal term only. The simulated world
+    senses through the same function, with the accelerations.
+
+    Neglected, being far below any IMU's resolution on a lab table: Coriolis
+    acceleration of the lever arm in the Earth frame (~1e-5 m/s^2) and
+    transport rate.
     """
-    enu_to_platform = np.swapaxes(chain.platform_to_enu_matrix(angles), 1, 2)
-    omega_p, _ = chain.motion(angles, rates)
-    force_p = enu_to_platform @ np.array([0.0, 0.0, site.gravity])
+    # ENU to base coordinates (row vectors times the base-to-ENU matrix)
+    enu = np.array([[0.0, 0.0, site.gravity], site.earth_rate_enu]) @ chain.base_to_enu().as_matrix()
+    (force_p, earth_p), axes = chain.in_platform(angles, enu)  # component-major (3, N)
+    omega_p, alpha_p = chain.motion_of_axes(axes, rates, accelerations)
     if np.any(lever_arm):
-        force_p = force_p + lever_arm_acceleration(omega_p, np.zeros_like(omega_p), lever_arm)
-    omega_p = omega_p + enu_to_platform @ site.earth_rate_enu
-    return omega_p @ mount, force_p @ mount
+        # relative to the base: normal gravity already holds the Earth's centrifugal term
+        alpha_p = np.zeros_like(omega_p) if alpha_p is None else alpha_p
+        force_p = force_p + lever_arm_acceleration(omega_p.T, alpha_p.T, lever_arm).T
+    omega_p = omega_p + earth_p
+    # body coordinates: v_body = M^T v_platform
+    return (mount.T @ omega_p).T, (mount.T @ force_p).T
 
 
 def step_reference(

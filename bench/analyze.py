@@ -22,11 +22,17 @@ from analysis.earth import Site
 from analysis.kinematics import AxisChain
 from analysis.reference import StepReference, body_inputs, step_reference
 from bench import __version__
+from bench.progress import Phases
 from bench.runstore import RunReader, dut_serials, is_being_written, read_run_info, require_intact, run_folder, write_analysis
 from common.errors import RunFileError
+from common.names import safe_filename
 from reports.calibration_file import calibration_document, write_calibration
 
 STATIC_RATE = math.radians(1e-3)  # rad/s: a step whose table turns slower than this is static
+
+
+def _count(n: int, what: str) -> str:
+    return f"{n} {what}" + ("" if n == 1 else "s")
 
 
 def chain_and_site(run: RunReader) -> tuple[AxisChain, Site]:
@@ -35,25 +41,34 @@ def chain_and_site(run: RunReader) -> tuple[AxisChain, Site]:
     return chain, Site(float(s["latitude_rad"]), float(s["height_m"]), float(s["heading_rad"]))
 
 
-def run_step_means(path) -> dict[str, list[StepMeans]]:
-    """{imu name: [StepMeans ...]} for every usable step of the run at ``path``."""
+def run_step_means(path, progress: Phases | None = None) -> dict[str, list[StepMeans]]:
+    """{imu name: [StepMeans ...]} for every usable step of the run at ``path``;
+    ``progress`` counts the steps read."""
+    progress = progress or Phases.silent()
     with RunReader(path) as run:
         chain, site = chain_and_site(run)
         lever = {name: np.array(run.group_attrs(f"imus/{name}")["lever_arm_m"], dtype=float) for name in run.imu_names}
         out: dict[str, list[StepMeans]] = {name: [] for name in run.imu_names}
         starts = session_starts(run.attrs, path)
-        for step in run.steps():
+        steps = run.steps()
+        progress.count(len(steps), "steps")
+        progress.phase(f"reading {_count(len(steps), 'step')}: means and reference inputs")
+        for step in steps:
             a = step.attrs
+            progress.show(f"reading step {int(a['index'])}: {a['name']}")
             if a["status"] != "complete" or a["kind"] not in ("position", "wait", "rate"):
+                progress.advance()
                 continue
             window = (float(a["record_start"]), float(a["record_end"]))
             if not (window[1] > window[0]):
+                progress.advance()
                 continue
             table = step.table()
             tt, rate = table["time"], table["rate"]
             inside = (tt >= window[0]) & (tt <= window[1])
             kind = DYNAMIC if a["kind"] == "rate" else STATIC
             if kind == STATIC and inside.any() and np.abs(rate[inside]).max() > STATIC_RATE:
+                progress.advance()
                 continue  # not at rest: a wait while something still turns
             label = f"{int(a['index'])}: {a['name']}"
             for name in step.imus:
@@ -64,6 +79,7 @@ def run_step_means(path) -> dict[str, list[StepMeans]]:
                 out[name].append(StepMeans(kind, step.imu_column(name, "gyro", lo, hi).mean(axis=0),
                                            step.imu_column(name, "accel", lo, hi).mean(axis=0), ref.omega, ref.force,
                                            ref.time, label, 1 + sum(int(a["index"]) >= k for k in starts)))
+            progress.advance()
     return out
 
 
@@ -144,22 +160,27 @@ def check_complete(path) -> None:
     require_intact(path, "analysed")
 
 
-def analyze_run(path, out_dir=None, full_g: bool = False) -> list[DutCalibration]:
+def analyze_run(path, out_dir=None, full_g: bool = False, progress: Phases | None = None) -> list[DutCalibration]:
     """Calibrate every IMU of a complete run: write ``OUT/SERIAL/calibration.json``
     and ``calibration.h`` (OUT defaults to the run file's name without
     ``.h5``; SERIAL is the serial's safe file name) and store the result in the
     run's analysis store. Every IMU is calibrated before anything is written,
-    so a refusal (:class:`NotEnoughData`) leaves no file behind."""
+    so a refusal (:class:`NotEnoughData`) leaves no file behind. ``progress``
+    follows the phases (checking, reading each step, fitting, writing)."""
+    progress = progress or Phases.silent()
     path = Path(path)
+    progress.phase("checking the run file")
     check_complete(path)
     run_id, serials = run_identity(path)
     out_dir = Path(out_dir) if out_dir is not None else run_folder(path)
     done = []
-    for imu, steps in run_step_means(path).items():
+    for imu, steps in run_step_means(path, progress).items():
+        progress.phase(f"fitting the calibration of {imu} to {_count(len(steps), 'step')}")
         cal = calibrate(steps, full_g=full_g)
         done.append((imu, steps, cal, residuals(cal, steps), calibration_document(cal, serials[imu], run_id, __version__)))
     results = []
     for imu, steps, cal, res, doc in done:
+        progress.phase(f"writing {safe_filename(serials[imu])}/calibration.json and calibration.h")
         # the user's files first: an --out that cannot be written stores nothing in the run's analyses
         json_path, header = write_calibration(out_dir, doc)
         write_analysis(path, "calibration", imu, _analysis_attrs(cal, res, doc), _step_table(steps))
@@ -186,10 +207,12 @@ def _step_table(steps: list[StepMeans]) -> dict[str, np.ndarray]:
     }
 
 
-def run_recording(path, imu: str | None = None) -> tuple[str, tuple[np.ndarray, ...]]:
+def run_recording(path, imu: str | None = None, progress: Phases | None = None) -> tuple[str, tuple[np.ndarray, ...]]:
     """Every sample of one IMU of a run with its reference inputs at the sample
     times (table state interpolated): ``(imu, (time, gyro, accel, ref_rate,
-    ref_force))``, SI, body frame — what a recording CSV holds."""
+    ref_force))``, SI, body frame — what a recording CSV holds. ``progress``
+    counts the steps read."""
+    progress = progress or Phases.silent()
     columns: list[list[np.ndarray]] = [[], [], [], [], []]
     with RunReader(path) as run:
         chain, site = chain_and_site(run)
@@ -199,14 +222,20 @@ def run_recording(path, imu: str | None = None) -> tuple[str, tuple[np.ndarray, 
             raise RunFileError(f"{path}: no IMU named {imu!r} (IMUs: {', '.join(names)})")
         lever = np.array(run.group_attrs(f"imus/{imu}")["lever_arm_m"], dtype=float)
         tableless = run.group_attrs("table")["backend"] == "none"
-        for step in run.steps():
+        steps = run.steps()
+        progress.count(len(steps), "steps")
+        progress.phase(f"reading {imu} from {_count(len(steps), 'step')}, with its reference inputs")
+        for step in steps:
+            progress.show(f"reading step {int(step.attrs['index'])}: {step.attrs['name']}")
             if imu not in step.imus:
+                progress.advance()
                 continue
             t = step.imu_column(imu, "time")
             if step.has_reference(imu):
                 ref_rate, ref_force = step.imu_column(imu, "reference_rate"), step.imu_column(imu, "reference_force")
             elif step.table_length() == 0:
                 if not tableless:
+                    progress.advance()
                     continue  # no table state to compute the reference from
                 ref_rate = ref_force = np.full((len(t), 3), np.nan)  # an imported recording without a reference
             else:
@@ -217,4 +246,5 @@ def run_recording(path, imu: str | None = None) -> tuple[str, tuple[np.ndarray, 
                 ref_rate, ref_force = body_inputs(chain, site, np.array(step.imu_attrs(imu)["mount"]), lever, at, rt)
             for store, value in zip(columns, (t, step.imu_column(imu, "gyro"), step.imu_column(imu, "accel"), ref_rate, ref_force)):
                 store.append(value)
+            progress.advance()
     return imu, tuple(np.concatenate(c) for c in columns)

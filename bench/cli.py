@@ -11,12 +11,14 @@ import traceback
 from pathlib import Path
 
 from bench import __version__
+from typing import TYPE_CHECKING
+
 from bench.faults import FAULT_KINDS
-from bench.plan import Plan, compile_plan
-from bench.procedure import load_procedure
-from bench.station import load_station
 from common.errors import BenchError, PlanRefused
 from common.names import check_label, check_serial
+
+if TYPE_CHECKING:
+    from bench.plan import Plan
 
 log = logging.getLogger("bench")
 
@@ -31,6 +33,11 @@ def _duration(seconds: float) -> str:
 
 
 def _compile(args) -> Plan:
+    # imported here, as every command's own modules are: `bench --help` and `bench show` need no scipy
+    from bench.plan import compile_plan
+    from bench.procedure import load_procedure
+    from bench.station import load_station
+
     station = load_station(args.station)
     return compile_plan(load_procedure(args.procedure), station)
 
@@ -97,8 +104,11 @@ def cmd_run(args) -> int:
         raise BenchError("the procedure has prompts but there is no terminal to answer them; use --yes to answer them automatically")
     operator = AutoOperator() if config.simulated or args.yes else TerminalOperator()
     progress = Progress(len(plan.steps), plan.estimated_duration, enabled=not args.quiet)
-    outcome = run_plan(plan, args.out, operator, seed=args.seed, operator_name=args.operator or "", subscribers=(progress,))
-    return _ended(plan, outcome, limits, args.operator)
+    try:
+        outcome = run_plan(plan, args.out, operator, seed=args.seed, operator_name=args.operator or "", subscribers=(progress,))
+    finally:  # the line ends before anything else is printed, even when the run raised
+        progress.close()
+    return _ended(plan, outcome, limits, args.operator, args.quiet)
 
 
 def _resume(args) -> int:
@@ -121,8 +131,11 @@ def _resume(args) -> int:
         print(f"resuming run {point.run_id} at {step_number(first, n)}"
               + (f"; {stored} stored and re-simulated first, unrecorded" if simulated and first else ""), file=sys.stderr)
     progress = Progress(len(plan.steps), plan.estimated_duration, enabled=not args.quiet)
-    outcome = run_plan(plan, None, operator, operator_name=args.operator or "", subscribers=(progress,), resume=point)
-    return _ended(plan, outcome, limits, args.operator)
+    try:
+        outcome = run_plan(plan, None, operator, operator_name=args.operator or "", subscribers=(progress,), resume=point)
+    finally:
+        progress.close()
+    return _ended(plan, outcome, limits, args.operator, args.quiet)
 
 
 def cmd_replay(args) -> int:
@@ -141,7 +154,7 @@ def cmd_replay(args) -> int:
                              "stored samples again")
         require_intact(args.run, "replayed")
         path, imported = replay_import(args.run, args.out or str(Path(args.run).parent), __version__)
-        return _after_import(args.run, path, imported, limits, None, "replayed")
+        return _after_import(args.run, path, imported, limits, None, "replayed", args.quiet)
     plan, station = prepare_replay(args.run, args.procedure)
     if not plan.ok:
         raise PlanRefused(list(plan.violations))
@@ -151,12 +164,15 @@ def cmd_replay(args) -> int:
     attrs = {"replay_source_run_id": src.run_id, "replay_source_sha256": src.sha256, "replay_source_path": str(src.path)}
     if not args.procedure:  # the source's steps, numbered as there: its sessions carry over to the calibration
         attrs["replay_source_sessions"] = json.dumps(source_sessions(src.path))
-    outcome = run_plan(plan, out, AutoOperator(), seed=src.seed, station=station, subscribers=(progress,), mode="replay",
-                       attrs=attrs)
-    return _ended(plan, outcome, limits, None)
+    try:
+        outcome = run_plan(plan, out, AutoOperator(), seed=src.seed, station=station, subscribers=(progress,), mode="replay",
+                           attrs=attrs)
+    finally:
+        progress.close()
+    return _ended(plan, outcome, limits, None, args.quiet)
 
 
-def _ended(plan, outcome, limits, operator: str | None) -> int:
+def _ended(plan, outcome, limits, operator: str | None, quiet: bool = False) -> int:
     """After ``run_plan``. A run file whose writes failed even in the room kept
     for the end cannot be closed: HDF5 would crash the process doing so, or at
     exit; the process then ends here without HDF5's teardown, the file as it
@@ -165,7 +181,7 @@ def _ended(plan, outcome, limits, operator: str | None) -> int:
     import os
 
     if not outcome.file_broken:
-        return _after_run(plan, outcome, limits, operator)
+        return _after_run(plan, outcome, limits, operator, quiet)
     result = outcome.result
     print(f"run {outcome.run_id}: {result.status}, {result.steps_completed}/{len(plan.steps)} steps -> {outcome.path}")
     print(f"reason: {result.reason}; the run file could not be completed: its complete steps are kept, "
@@ -175,7 +191,7 @@ def _ended(plan, outcome, limits, operator: str | None) -> int:
     os._exit(EXIT_ABORTED)
 
 
-def _after_run(plan, outcome, limits, operator: str | None) -> int:
+def _after_run(plan, outcome, limits, operator: str | None, quiet: bool = False) -> int:
     """Print the outcome; on a complete run, the procedure's analyses and the report."""
     result = outcome.result
     print(f"run {outcome.run_id}: {result.status}, {result.steps_completed}/{len(plan.steps)} steps -> {outcome.path}")
@@ -184,18 +200,24 @@ def _after_run(plan, outcome, limits, operator: str | None) -> int:
         print(f"reason: {result.reason}", file=sys.stderr)
         code = EXIT_INTERRUPTED if "Ctrl-C" in result.reason else EXIT_ABORTED
     else:
-        code = max(code, _analyses(outcome.path, plan.procedure.analyses))
+        code = max(code, _analyses(outcome.path, plan.procedure.analyses, quiet))
     if limits is not None or (result.status == "complete" and plan.procedure.analyses):
         code = max(code, _report(outcome.path, limits, operator))
     return code
 
 
-def _analyses(path, names) -> int:
-    """The declared analyses of a complete run (:func:`bench.pipeline.analyse`), printed."""
+def _analyses(path, names, quiet: bool = False) -> int:
+    """The declared analyses of a complete run (:func:`bench.pipeline.analyse`),
+    with their progress line, printed."""
+    if not names:
+        return EXIT_OK  # nor import them (a second)
     from bench.pipeline import analyse
+    from bench.progress import Phases
 
     code = EXIT_OK
-    for outcome in analyse(path, names):
+    with Phases(enabled=not quiet) as progress:
+        outcomes = analyse(path, names, progress)
+    for outcome in outcomes:
         if not outcome.ok:
             print(f"bench: {path}: {outcome.refused}", file=sys.stderr)
             code = EXIT_ABORTED
@@ -218,10 +240,10 @@ def cmd_import(args) -> int:
     limits = _load_limits(args.limits)
     path, imported = import_recording(args.recording, args.out, args.dut, args.latitude, args.height, args.operator or "",
                                       analyses, __version__, report=lambda text: print(text, file=sys.stderr))
-    return _after_import(args.recording, path, imported, limits, args.operator, "imported")
+    return _after_import(args.recording, path, imported, limits, args.operator, "imported", getattr(args, "quiet", False))
 
 
-def _after_import(source, path, imported, limits, operator, done: str) -> int:
+def _after_import(source, path, imported, limits, operator, done: str, quiet: bool = False) -> int:
     import yaml
 
     kinds = [s.kind for s in imported.steps]
@@ -229,7 +251,7 @@ def _after_import(source, path, imported, limits, operator, done: str) -> int:
           f"{kinds.count('rate')} rate plateaus" + (", no reference (one static step)" if "wait" in kinds else ""))
     print(f"run {imported.run_id}: {done} -> {path}")
     analyses = yaml.safe_load(imported.description)["analyses"]
-    return max(_analyses(path, analyses), _report(path, limits, operator))
+    return max(_analyses(path, analyses, quiet), _report(path, limits, operator))
 
 
 def _load_limits(path):
@@ -291,15 +313,17 @@ def _report(path, limits, operator) -> int:
     return EXIT_OK if done.accepted else EXIT_ABORTED
 
 
-def _noise_run(path, out_dir, calibrations, dut: str = "recording") -> int:
+def _noise_run(path, out_dir, calibrations, dut: str = "recording", quiet: bool = False) -> int:
     from bench.noise import analyze_noise, analyze_noise_recording
+    from bench.progress import Phases
 
-    if path.suffix.lower() == ".csv":
-        if calibrations:
-            raise BenchError(f"{path}: --calibration applies to run files; a recording's noise is that of its outputs")
-        results = [analyze_noise_recording(path, out_dir, dut)]
-    else:
-        results = analyze_noise(path, out_dir, calibrations)
+    if path.suffix.lower() == ".csv" and calibrations:
+        raise BenchError(f"{path}: --calibration applies to run files; a recording's noise is that of its outputs")
+    with Phases(enabled=not quiet) as progress:
+        if path.suffix.lower() == ".csv":
+            results = [analyze_noise_recording(path, out_dir, dut, progress=progress)]
+        else:
+            results = analyze_noise(path, out_dir, calibrations, progress=progress)
     _print_noise(results)
     return EXIT_OK
 
@@ -318,24 +342,28 @@ def cmd_noise(args) -> int:
     for item in args.calibration or []:
         imu, _, file = item.rpartition("=")
         calibrations[imu or "imu1"] = file
-    return _noise_run(Path(args.run), args.out, calibrations, args.dut)
+    return _noise_run(Path(args.run), args.out, calibrations, args.dut, args.quiet)
 
 
 def cmd_report(args) -> int:
     return _report(Path(args.run), _load_limits(args.limits), args.operator)
 
 
-def _calibrate_run(path, out_dir, full_g: bool) -> int:
+def _calibrate_run(path, out_dir, full_g: bool, quiet: bool = False) -> int:
     from bench.analyze import analyze_run
 
-    return _report_calibrations(path, lambda: analyze_run(path, out_dir, full_g=full_g))
+    return _report_calibrations(path, lambda progress: analyze_run(path, out_dir, full_g=full_g, progress=progress), quiet)
 
 
-def _report_calibrations(path, analyse) -> int:
+def _report_calibrations(path, analyse, quiet: bool = False) -> int:
+    """``analyse(progress)``: the calibrations, its phases shown by ``progress``
+    (:class:`bench.progress.Phases`), closed before anything is printed."""
     from analysis.deterministic import NotEnoughData
+    from bench.progress import Phases
 
     try:
-        results = analyse()
+        with Phases(enabled=not quiet) as progress:
+            results = analyse(progress)
     except NotEnoughData as exc:
         print(f"bench: {path}: cannot calibrate: {exc}", file=sys.stderr)
         return EXIT_ABORTED
@@ -359,13 +387,15 @@ def cmd_analyze(args) -> int:
         def report(text: str) -> None:
             print(text, file=sys.stderr if text.startswith("warning") else sys.stdout)
 
-        return _report_calibrations(path, lambda: [analyze_recording(
-            path, args.out, latitude_deg=args.latitude, height_m=args.height, full_g=args.full_g, dut=args.dut, report=report)])
-    return _calibrate_run(path, args.out, args.full_g)
+        return _report_calibrations(path, lambda progress: [analyze_recording(
+            path, args.out, latitude_deg=args.latitude, height_m=args.height, full_g=args.full_g, dut=args.dut, report=report,
+            progress=progress)], args.quiet)
+    return _calibrate_run(path, args.out, args.full_g, args.quiet)
 
 
 def cmd_export(args) -> int:
     from bench.analyze import run_recording
+    from bench.progress import Phases
     from bench.recording import write_recording
 
     from common.files import open_atomic
@@ -377,10 +407,12 @@ def cmd_export(args) -> int:
     if target.is_file() and not args.force:
         raise BenchError(f"{target}: exists; bench export does not replace a file (it may be the recording a run "
                          "was imported from): give another name, or --force to replace it")
-    require_intact(args.run, "exported")
-    imu, columns = run_recording(args.run, args.imu)
-    with open_atomic(args.csv) as f:
-        write_recording(f, *columns)
+    with Phases(enabled=not args.quiet) as progress:
+        progress.phase("checking the run file")
+        require_intact(args.run, "exported")
+        imu, columns = run_recording(args.run, args.imu, progress=progress)
+        with open_atomic(args.csv) as f:
+            write_recording(f, *columns, progress=progress)
     print(f"{imu}: {len(columns[0])} samples -> {args.csv}")
     return EXIT_OK
 
@@ -505,9 +537,10 @@ def cmd_simulate(args) -> int:
     import signal
     import threading
 
-    from drivers.sim.instance import user_folder
     from bench.faults import parse_faults
+    from bench.station import load_station
     from bench.virtual_bench import VirtualBench, VirtualBenchOptions
+    from drivers.sim.instance import user_folder
 
     config = load_station(args.station)
     if not config.simulated:
@@ -594,6 +627,7 @@ def build_parser() -> argparse.ArgumentParser:
     analyze.add_argument("--latitude", type=float, help="CSV only: site latitude, deg (checks the reference's gravity)")
     analyze.add_argument("--height", type=float, default=0.0, help="CSV only: site height, m")
     analyze.add_argument("--dut", default="recording", help="CSV only: the DUT serial (default: 'recording')")
+    analyze.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     analyze.set_defaults(func=cmd_analyze)
 
     imp = sub.add_parser("import", help="store a recording CSV as a run file, then analyse and report it (docs/csv-import.md)")
@@ -620,6 +654,7 @@ def build_parser() -> argparse.ArgumentParser:
     noise.add_argument("--out", help="folder for SERIAL/noise.json (default: beside the run, named after it)")
     noise.add_argument("--calibration", action="append", metavar="[IMU=]FILE",
                        help="calibration.json to compensate an IMU's outputs before tracking (default IMU: imu1)")
+    noise.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     noise.set_defaults(func=cmd_noise)
 
     export = sub.add_parser("export", help="write one IMU of a run as a recording CSV (docs/csv-import.md)")
@@ -627,6 +662,7 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("csv")
     export.add_argument("--imu", help="IMU name (default: the first)")
     export.add_argument("--force", action="store_true", help="replace OUT.csv if it exists (never an HDF5 file)")
+    export.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     export.set_defaults(func=cmd_export)
 
     runs = sub.add_parser("runs", help="list stored runs with their status")

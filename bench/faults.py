@@ -7,8 +7,12 @@ from __future__ import annotations
 
 import math
 
-from bench.station import StationConfig
+from typing import TYPE_CHECKING
+
 from common.errors import BenchError
+
+if TYPE_CHECKING:  # the CLI imports this module for its help text: without the station's scipy
+    from bench.station import StationConfig
 
 FAULT_KINDS = ("corrupt", "drop", "silence", "table-fault", "stall", "mute-modbus")
 IMU_FAULTS = ("corrupt", "drop", "silence")

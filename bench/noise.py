@@ -32,6 +32,7 @@ from analysis.gauss_markov import TrackResult, track
 from analysis.noise_terms import NoiseTerms, correlation_time_acf, fit_noise_terms, octave_taus
 from bench import __version__
 from bench.analyze import chain_and_site, check_complete, run_identity, window_reference
+from bench.progress import Phases
 from bench.runstore import RunReader, run_folder, write_analysis
 from common.errors import RunFileError
 from common.files import write_json_atomic
@@ -100,11 +101,14 @@ def _irregular(dt: np.ndarray, interval: float) -> np.ndarray:
     return np.flatnonzero(np.abs(dt / interval - 1) > UNIFORM)
 
 
-def noise_of_imu(path, imu: str, calibration_path=None, keep_tracks: bool = False) -> NoiseAnalysis:
+def noise_of_imu(path, imu: str, calibration_path=None, keep_tracks: bool = False, progress: Phases | None = None) -> NoiseAnalysis:
     """Noise analysis of one IMU of a run file, one channel at a time, so that
-    a long record is never held in memory whole (a few copies of one channel at most)."""
+    a long record is never held in memory whole (a few copies of one channel at most).
+    ``progress`` is told each phase and each channel done."""
+    progress = progress or Phases.silent()
     model = read_calibration(calibration_path) if calibration_path is not None else None
     with RunReader(path) as run:
+        progress.show(f"{imu}: finding its static step")
         step, lo, hi = _static_step(run, imu)
         a = step.attrs
         window = (float(a["record_start"]), float(a["record_end"]))
@@ -113,6 +117,7 @@ def noise_of_imu(path, imu: str, calibration_path=None, keep_tracks: bool = Fals
         label = f"{int(a['index'])}: {a['name']}"
         if hi - lo < MIN_SAMPLES:
             raise RunFileError(f"{path}: step {label} holds only {hi - lo} samples of {imu}; too few for noise analysis")
+        progress.phase(f"{imu}: checking {hi - lo} sample times of step {label}")
         t = step.imu_column(imu, "time", lo, hi)
         off = _irregular(np.diff(t), 1.0 / rate_hz)
         if len(off):
@@ -133,14 +138,18 @@ def noise_of_imu(path, imu: str, calibration_path=None, keep_tracks: bool = Fals
         def measurement(c: int, y: np.ndarray) -> np.ndarray:
             return _measurement(step, imu, lo, hi, c, model, ref) if model is not None else np.subtract(y, y.mean(), out=y)
 
-        return analyse_channels(imu, label, rate_hz, hi - lo, channel, measurement, keep_tracks)
+        return analyse_channels(imu, label, rate_hz, hi - lo, channel, measurement, keep_tracks, progress)
 
 
-def analyse_channels(imu: str, label: str, rate_hz: float, n: int, channel, measurement, keep_tracks: bool = False) -> NoiseAnalysis:
+def analyse_channels(imu: str, label: str, rate_hz: float, n: int, channel, measurement, keep_tracks: bool = False,
+                     progress: Phases | None = None) -> NoiseAnalysis:
     """The analysis of six channels of ``n`` uniformly spaced samples at
     ``rate_hz``: ``channel(c)`` gives channel c (SI, a fresh array),
     ``measurement(c, y)`` what the filter tracks (y minus its mean, or the
-    compensated output minus the reference)."""
+    compensated output minus the reference). ``progress`` is told each
+    channel's phases (reading, Allan deviation, fitting, Kalman filter) and
+    each channel done."""
+    progress = progress or Phases.silent()
     allans, fits, terms, acf, summaries, tracks, before, after = [], [], [], [], [], [], [], []
     decimate = max(1, int(round(rate_hz / DECIMATE_HZ)))
     kept = len(range(0, n, decimate))
@@ -148,25 +157,33 @@ def analyse_channels(imu: str, label: str, rate_hz: float, n: int, channel, meas
     m_shown = averaging_factors(n, rate_hz)
     m_fit = np.round(octave_taus(n, rate_hz) * rate_hz)
     for c in range(len(CHANNELS)):
+        what = f"{imu} {CHANNELS[c].replace('_', ' ')}"
+        progress.show(f"{what}: reading")
         y = channel(c)
         if not np.ptp(y) > 0:
             raise RunFileError(f"{CHANNELS[c]} of {imu} is constant over {label} (a stuck or saturated output): "
                                "it has no noise to analyse")
+        progress.phase(f"{what}: Allan deviation")
         both = overlapping_adev(y, rate_hz, taus_s=np.union1d(m_shown, m_fit) / rate_hz)
         m_both = np.round(both.taus_s * rate_hz)
         fits.append(select(both, np.isin(m_both, m_fit)))
+        progress.phase(f"{what}: fitting the noise terms")
         term = fit_noise_terms(fits[-1], rate_hz)
         shown = select(both, np.isin(m_both, m_shown))
         # the bounds from the fitted model's degrees of freedom: exact for a mixture of noises
         allans.append(with_edf(shown, term.edf(shown.taus_s, shown.n_terms, rate_hz)))
         terms.append(term)
         acf.append(correlation_time_acf(y, rate_hz))
+        tracked = term.has_gauss_markov and term.noise_density is not None
+        if tracked:
+            progress.phase(f"{what}: Kalman filter")
         z = measurement(c, y)
         del y
         before.append(float(np.sqrt(np.mean(z * z))))
-        if not term.has_gauss_markov or term.noise_density is None:  # nothing to track: analysed all the same
+        if not tracked:  # nothing to track: analysed all the same
             after.append(before[-1])
             summaries.append((math.nan, math.nan, np.full(kept, np.nan), np.full(kept, np.nan)))
+            progress.advance()
             continue
         result = track(z, rate_hz, term["gm_sigma"].value, term["gm_tau"].value, term.noise_density)
         z -= result.estimate
@@ -176,6 +193,7 @@ def analyse_channels(imu: str, label: str, rate_hz: float, n: int, channel, meas
         if keep_tracks:
             tracks.append(result)
         del z, result
+        progress.advance()
     first = allans[0]
     stack = lambda field: np.column_stack([getattr(x, field) for x in allans])  # noqa: E731
     allan = AllanDeviation(first.taus_s, stack("adev"), stack("low"), stack("high"), stack("edf"), stack("alpha"), first.n_terms)
@@ -189,7 +207,7 @@ def analyse_channels(imu: str, label: str, rate_hz: float, n: int, channel, meas
                          np.array(before), np.array(after), fits[0].taus_s, octave, full_tracks=tuple(tracks))
 
 
-def noise_of_recording(path) -> NoiseAnalysis:
+def noise_of_recording(path, progress: Phases | None = None) -> NoiseAnalysis:
     """Noise analysis of a recording CSV (docs/csv-import.md; its ``ref_*``
     columns may be left out): its longest static segment if it has a
     reference, else the whole recording, which must then be static. The
@@ -198,6 +216,8 @@ def noise_of_recording(path) -> NoiseAnalysis:
     from common.errors import ConfigError
     from bench.recording import _line_of_row, read_recording, sample_rate
 
+    progress = progress or Phases.silent()
+    progress.phase(f"reading {Path(path).name}")
     rec = read_recording(path, reference=False)
     lo, hi, label = 0, len(rec.time), "the whole recording (no reference columns: taken as static)"
     if np.all(np.isfinite(rec.ref_rate)):
@@ -227,17 +247,20 @@ def noise_of_recording(path) -> NoiseAnalysis:
     def measurement(c: int, y: np.ndarray) -> np.ndarray:
         return np.subtract(y, y.mean(), out=y)
 
-    return analyse_channels("imu", label, rate_hz, hi - lo, channel, measurement)
+    progress.count(len(CHANNELS), "channels")
+    return analyse_channels("imu", label, rate_hz, hi - lo, channel, measurement, progress=progress)
 
 
-def analyze_noise_recording(path, out_dir=None, dut: str = "recording") -> NoiseAnalysis:
+def analyze_noise_recording(path, out_dir=None, dut: str = "recording", progress: Phases | None = None) -> NoiseAnalysis:
     """``bench noise RECORDING.csv``: write ``OUT/DUT/noise.json`` (OUT
-    defaults to the CSV's path without ``.csv``)."""
+    defaults to the CSV's path without ``.csv``); ``progress`` follows the phases."""
     from common.names import check_serial
 
+    progress = progress or Phases.silent()
     check_serial(dut, "DUT serial (--dut)")
-    r = noise_of_recording(path)
+    r = noise_of_recording(path, progress)
     out = Path(out_dir) if out_dir is not None else Path(path).with_suffix("")
+    progress.phase(f"writing {safe_filename(dut)}/noise.json")
     doc = noise_document(r, dut, f"recording:{Path(path).name}")
     json_path = write_json_atomic(out / safe_filename(dut) / "noise.json", doc)
     return NoiseAnalysis(**{**r.__dict__, "serial": dut, "path": json_path})
@@ -253,16 +276,22 @@ def _measurement(step, imu: str, lo: int, hi: int, c: int, model, ref, block: in
     return z
 
 
-def analyze_noise(path, out_dir=None, calibrations: dict[str, str] | None = None) -> list[NoiseAnalysis]:
+def analyze_noise(path, out_dir=None, calibrations: dict[str, str] | None = None,
+                  progress: Phases | None = None) -> list[NoiseAnalysis]:
     """Noise analysis of every IMU of a static run; writes ``OUT/SERIAL/noise.json``
-    and the analysis ``noise/IMU``."""
+    and the analysis ``noise/IMU``. ``progress`` follows the phases, counting
+    the channels analysed."""
+    progress = progress or Phases.silent()
     path = Path(path)
     out_dir = Path(out_dir) if out_dir is not None else run_folder(path)
     run_id, serials = run_identity(path)
+    progress.phase("checking the run file")
     check_complete(path)
+    progress.count(len(CHANNELS) * len(serials), "channels")
     results = []
     for imu, serial in serials.items():
-        r = noise_of_imu(path, imu, (calibrations or {}).get(imu))
+        r = noise_of_imu(path, imu, (calibrations or {}).get(imu), progress=progress)
+        progress.phase(f"writing {safe_filename(serial)}/noise.json")
         doc = noise_document(r, serial, run_id)
         json_path = write_json_atomic(out_dir / safe_filename(serial) / "noise.json", doc)
         write_analysis(path, "noise", imu, {"noise_json": json.dumps(doc), "software_version": __version__}, {

@@ -9,17 +9,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from analysis.deterministic import NotEnoughData
 from bench import __version__
 from bench.analyze import DutCalibration, analyze_run
-from bench.noise import NoiseAnalysis, analyze_noise
 from bench.records import latest_record_id, new_record_id, store_record
 from bench.runstore import is_being_written, read_run_results, run_folder
 from common.errors import BenchError
 from reports.acceptance import EXIT_ZERO, AcceptanceRecord, evaluate
 from reports.html_report import write_report
 from reports.limits import NO_LIMITS, Limits
+
+if TYPE_CHECKING:
+    from bench.noise import NoiseAnalysis
 
 ANALYSES = ("calibration", "noise")  # in their order of dependence
 
@@ -54,11 +57,12 @@ class SignOff:
         return self.report_path is not None and self.record.outcome in EXIT_ZERO
 
 
-def analyse(path, names) -> list[AnalysisOutcome]:
+def analyse(path, names, progress=None) -> list[AnalysisOutcome]:
     """Run the declared analyses ``names`` of a complete run. One the data
     refuse is reported and the others still run: the record then says which
-    declared analysis left no result."""
-    steps = {"calibration": lambda: analyze_run(path), "noise": lambda: analyze_noise(path)}
+    declared analysis left no result. ``progress``: a
+    :class:`bench.progress.Phases` the analyses report to."""
+    steps = {"calibration": lambda: analyze_run(path, progress=progress), "noise": lambda: _noise(path, progress)}
     outcomes = []
     for name in ANALYSES:
         if name not in names:
@@ -70,6 +74,12 @@ def analyse(path, names) -> list[AnalysisOutcome]:
         except BenchError as exc:
             outcomes.append(AnalysisOutcome(name, refused=f"cannot analyse the {name}: {exc}"))
     return outcomes
+
+
+def _noise(path, progress):
+    from bench.noise import analyze_noise  # imported when asked for: the Allan and Kalman code cost 0.5 s to import
+
+    return analyze_noise(path, progress=progress)
 
 
 def refuse_live(path: Path, doing: str) -> None:

@@ -12,6 +12,7 @@ reference is the true angular rate (Earth rate included) and specific force;
 
 from __future__ import annotations
 
+import contextlib
 import math
 import warnings
 from dataclasses import dataclass
@@ -24,7 +25,7 @@ from analysis.earth import HEIGHT_RANGE, normal_gravity
 from analysis.segmentation import Segment, find_segments
 from common import units as u
 from common.errors import ConfigError
-from common.names import check_serial
+from common.names import check_serial, safe_filename
 
 _D, _G0 = u.DEGREE, u.STANDARD_GRAVITY
 COLUMNS = (
@@ -197,37 +198,64 @@ def _axis_name(rate: np.ndarray) -> str:
     return ("+" if rate[i] > 0 else "-") + "xyz"[i]
 
 
-def analyze_recording(path, out_dir=None, latitude_deg=None, height_m=0.0, full_g=False, dut="recording", report=print):
+def analyze_recording(path, out_dir=None, latitude_deg=None, height_m=0.0, full_g=False, dut="recording", report=print,
+                      progress=None):
     """``bench analyze RECORDING.csv``: segment, calibrate, write
     ``OUT/DUT/calibration.json`` and ``calibration.h``. The DUT serial and
     the site are checked before the file is read. ``report`` receives the
     segments found and warnings; raises :class:`NotEnoughData` when the
-    recording cannot be calibrated."""
+    recording cannot be calibrated. ``progress`` (a
+    :class:`bench.progress.Phases`) follows the phases."""
     from bench import __version__
     from bench.analyze import DutCalibration
+    from bench.progress import Phases
     from reports.calibration_file import calibration_document, write_calibration
 
+    progress = progress or Phases.silent()
     check_serial(dut, "DUT serial (--dut)")
     check_site(str(path), latitude_deg, height_m)
+    progress.phase(f"reading {Path(path).name}")
     rec = read_recording(path)
+    progress.phase(f"finding the static positions and rate plateaus of {len(rec.time)} samples")
     segments = find_segments(rec.time, rec.ref_rate, rec.ref_force)
     report(describe_segments(segments))
+    progress.phase(f"means of the {len(segments)} segments")
     steps = step_means(rec, segments)
     warning = gravity_warning(path, [(s.time, s.force_ref) for s in steps if s.kind != DYNAMIC], latitude_deg, height_m)
     if warning:
         report(warning)
+    progress.phase(f"fitting the calibration to {len(steps)} segments")
     cal = calibrate(steps, full_g=full_g)
     out = Path(out_dir) if out_dir is not None else Path(path).with_suffix("")
+    progress.phase(f"writing {safe_filename(dut)}/calibration.json and calibration.h")
     doc = calibration_document(cal, dut, f"recording:{Path(path).name}", __version__)
     json_path, header = write_calibration(out, doc)
     return DutCalibration("imu", dut, cal, residuals(cal, steps), json_path, header)
 
 
-def write_recording(path: str | Path, time, gyro, accel, ref_rate, ref_force) -> None:
-    """Write a recording CSV from SI arrays (the inverse of :func:`read_recording`);
-    a reference that is NaN throughout (none was recorded) is left out."""
-    if np.all(np.isnan(ref_rate)):
-        data, names = np.column_stack([time, gyro / _D, accel / _G0]), COLUMNS[:7]
-    else:
-        data, names = np.column_stack([time, gyro / _D, accel / _G0, ref_rate / _D, ref_force / _G0]), COLUMNS
-    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.12g")
+WRITE_BLOCK = 50_000  # rows written at a time (and counted as done)
+
+
+def write_recording(path, time, gyro, accel, ref_rate, ref_force, progress=None) -> None:
+    """Write a recording CSV from SI arrays (the inverse of :func:`read_recording`)
+    to ``path`` (a file name, or a text file open for writing); a reference
+    that is NaN throughout (none was recorded) is left out. Written in blocks
+    of rows, which ``progress`` (a :class:`bench.progress.Phases`) counts."""
+    from bench.progress import Phases
+
+    progress = progress or Phases.silent()
+    with_reference = not np.all(np.isnan(ref_rate))
+    names = COLUMNS if with_reference else COLUMNS[:7]
+    n = len(time)
+    progress.count(n, "samples")
+    progress.phase(f"writing {n} samples")
+    with contextlib.ExitStack() as stack:
+        f = path if hasattr(path, "write") else stack.enter_context(open(path, "w", encoding="utf-8"))
+        for start in range(0, max(n, 1), WRITE_BLOCK):
+            rows = slice(start, start + WRITE_BLOCK)
+            parts = [time[rows], gyro[rows] / _D, accel[rows] / _G0]
+            if with_reference:
+                parts += [ref_rate[rows] / _D, ref_force[rows] / _G0]
+            data = np.column_stack(parts)
+            np.savetxt(f, data, delimiter=",", header=",".join(names) if start == 0 else "", comments="", fmt="%.12g")
+            progress.advance(len(data))

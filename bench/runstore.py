@@ -44,7 +44,14 @@ FORMAT_VERSION = 2  # the newest this software reads; a table run is written as 
 TABLE_RUN_VERSION = 1
 STATUSES = ("running", "complete", "aborted", "failed")
 LIVE_RETRY_S = 3.0  # how long a reader retries a live run file caught mid-write
-FLUSH_SECONDS = 5.0  # buffered data older than this is written and flushed
+# Buffered samples are written and flushed once they hold FLUSH_SECONDS of data and as long has passed on
+# the wall clock since the last flush: at real time every 5 s, as ever; a virtual clock, which runs hundreds
+# of times faster, flushes every 5 s of wall time, or BUFFERED_SECONDS of data, whichever comes first.
+FLUSH_SECONDS = 5.0
+BUFFERED_SECONDS = 60.0
+# Samples go to disk as they are written, not held in HDF5's chunk cache until the flush: a flush then
+# writes metadata only, which keeps short the moment in which a kill finds the file half updated.
+NO_CHUNK_CACHE = 0
 log = logging.getLogger("bench")
 _STR = h5py.string_dtype()
 
@@ -113,24 +120,31 @@ class _Series:
         chunks = -(-(self.rows + self.pending) // self.chunk_rows) + (self.rows // -self.chunk_rows)
         return chunks * self.chunk_rows * self.row_bytes
 
-    def write(self) -> None:
-        if not self.pending:
-            return
+    def write(self, whole_chunks: bool = False) -> None:
+        """Append the pending rows; with ``whole_chunks`` only up to the last
+        chunk they fill, the rest kept for the next write (a chunk written
+        whole is written once, not read back and written again)."""
         end = self.rows + self.pending
+        if whole_chunks:
+            end -= end % self.chunk_rows
+        count = end - self.rows
+        if count <= 0:
+            return
         for name, parts in self.buffers.items():
             parts[:] = [np.concatenate(parts)]
             ds = self.datasets[name]
             ds.resize(end, axis=0)
-            ds[self.rows :] = parts[0]
+            ds[self.rows :] = parts[0][:count]
         # the buffers are let go only once every column holds them: a failed write is repeated whole
         for parts in self.buffers.values():
-            parts.clear()
-        self.rows, self.pending = end, 0
+            parts[:] = [parts[0][count:]] if count < len(parts[0]) else []
+        self.rows, self.pending = end, self.pending - count
 
 
 class StepWriter:
     """Writes one step's group; data are buffered and written every
-    ``FLUSH_SECONDS`` of samples and when the step ends. Once the run file has
+    ``FLUSH_SECONDS`` of samples (and of wall-clock time; see there) and when
+    the step ends. Once the run file has
     failed a write, new samples are not kept (the run is stopping)."""
 
     def __init__(self, run: "RunWriter", step: PlanStep, mounts: dict[str, np.ndarray]):
@@ -150,6 +164,8 @@ class StepWriter:
             self.imus[name] = _Series(ig, IMU_COLUMNS, chunk_rows=IMU_CHUNK_ROWS)
             ig.attrs.update(sample_rate_hz=rate, mount=mounts[name])
         self._flush_rows = {name: int(FLUSH_SECONDS * rate) for name, rate in run.imu_rates.items()}
+        self._most_rows = {name: int(BUFFERED_SECONDS * rate) for name, rate in run.imu_rates.items()}
+        self._flushed = time.monotonic()
         run.store()
 
     def set(self, **attrs) -> None:
@@ -165,13 +181,16 @@ class StepWriter:
                 time=samples.time, counter=samples.counter, gyro=samples.gyro, accel=samples.accel,
                 temperature=samples.temperature.astype(np.float32), status=samples.status,
             )
-            if self.imus[name].pending >= self._flush_rows[name]:
-                self.flush()
+            pending = self.imus[name].pending
+            if pending >= self._flush_rows[name] and (
+                    pending >= self._most_rows[name] or time.monotonic() - self._flushed >= FLUSH_SECONDS):
+                self.flush(whole_chunks=True)
 
-    def flush(self) -> None:
+    def flush(self, whole_chunks: bool = False) -> None:
         series = [self.table, *self.imus.values()]
-        self.run.store(lambda: [s.write() for s in series], growth=sum(s.growth() for s in series),
+        self.run.store(lambda: [s.write(whole_chunks) for s in series], growth=sum(s.growth() for s in series),
                        what=f"the next samples of step {self.index}")
+        self._flushed = time.monotonic()
 
     def finish(self, status: str, **attrs) -> None:
         """Write what is buffered, then mark the step (``complete`` last, so a
@@ -219,7 +238,7 @@ class RunWriter:
         # creation leaves a stray '.NAME.partial', never a run file that does not open
         partial = self.path.with_name(f".{self.path.name}.partial")
         try:
-            self.file = h5py.File(partial, "w")
+            self.file = h5py.File(partial, "w", rdcc_nbytes=NO_CHUNK_CACHE)
         except BaseException:
             self.reserve.release()
             raise
@@ -305,7 +324,7 @@ class RunWriter:
         self.path = Path(path)
         self._devices(plan)
         try:
-            self.file = f = h5py.File(self.path, "r+")
+            self.file = f = h5py.File(self.path, "r+", rdcc_nbytes=NO_CHUNK_CACHE)
         except OSError as exc:
             if "lock" in str(exc).lower():
                 raise RunFileError(f"{path}: open for writing by another process (is the run still going?)") from None

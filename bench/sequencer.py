@@ -226,7 +226,9 @@ class Sequencer:
             if record_start is not None and self._have_data_until(record_start + step.record):
                 break
             if record_start is None:
-                dt = min(self.clock.tick, SETTLE_TICK)
+                # Not settled by the last state: the record cannot end within `record` of it, so a poll that
+                # long cannot overrun the step (a virtual clock polls in few, large blocks).
+                dt = min(self.clock.tick, max(SETTLE_TICK, step.record - self._slowest_period))
             else:
                 dt = min(self.clock.tick, max(record_start + step.record - now, 0.0) + self._slowest_period)
             self.clock.sleep(dt)

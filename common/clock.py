@@ -42,7 +42,7 @@ class RealClock:
 class VirtualClock:
     virtual = True
 
-    def __init__(self, tick: float = 2.0):
+    def __init__(self, tick: float = 10.0):
         self.tick = tick
         self._now = 0.0
 

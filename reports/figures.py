@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import io
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure  # not pyplot: no backend, no global figure list, 0.2 s less to import
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from common import units as u  # noqa: E402
+from common import units as u
 
 _D, _G0 = u.DEGREE, u.STANDARD_GRAVITY
 _COLORS = ("tab:red", "tab:green", "tab:blue")
@@ -22,15 +19,22 @@ OUTSIDE = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "borderaxespad": 
 
 
 def _png(fig) -> bytes:
+    """The figure as PNG, with margins fixed in inches (room for the tick labels,
+    the titles and, on the right, the legends beside the axes) rather than
+    found by ``bbox_inches="tight"``, which draws the figure twice: half the
+    time of a calibration's report."""
+    width, height = fig.get_size_inches()
+    top = 0.65 if fig._suptitle is not None else 0.35
+    fig.subplots_adjust(left=0.85 / width, right=1 - 1.5 / width, bottom=0.55 / height, top=1 - top / height)
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    fig.savefig(buf, format="png", dpi=110)
     return buf.getvalue()
 
 
 def step_errors(steps: dict, omega: np.ndarray, force: np.ndarray) -> bytes:
     """Per step: |mean output - reference| raw and after compensation, per axis, log scale."""
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    fig = Figure(figsize=(9, 6))
+    axes = fig.subplots(2, 1, sharex=True)
     idx = np.arange(len(steps["time"]))
     dynamic = np.array([k == "dynamic" for k in steps["kind"]])
     for ax, (triad, raw, ref, comp) in zip(axes, (("accel", steps["accel"], steps["force_ref"], force),
@@ -52,7 +56,8 @@ def step_errors(steps: dict, omega: np.ndarray, force: np.ndarray) -> bytes:
 
 
 def residual_bars(residuals: dict) -> bytes:
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3))
+    fig = Figure(figsize=(9, 3))
+    axes = fig.subplots(1, 2)
     for ax, triad in zip(axes, ("accel", "gyro")):
         name, factor, unit = _TRIADS[triad]
         before = np.asarray(residuals[f"{triad}_residual_before"]) * factor
@@ -73,7 +78,8 @@ def allan(tables: dict, channels: dict, triad: str) -> bytes:
     name, factor, unit = _TRIADS[triad]
     offset = 0 if triad == "gyro" else 3
     tau = tables["taus_s"]
-    fig, ax = plt.subplots(figsize=(9, 5))
+    fig = Figure(figsize=(9, 5))
+    ax = fig.subplots()
     dense = np.logspace(np.log10(tau[0]), np.log10(tau[-1]), 300)
     for i, color in enumerate(_COLORS):
         c = offset + i
@@ -117,16 +123,32 @@ def _components(terms: dict, tau: np.ndarray):
     return names, comps
 
 
+def _envelope(t: np.ndarray, y: np.ndarray, pick, bins: int = 2000) -> tuple[np.ndarray, np.ndarray]:
+    """``y`` against ``t`` reduced to ``bins`` points for display, each the
+    ``pick`` (np.minimum or np.maximum) of its bin at the bin's first time:
+    a trace of 72 000 points draws a second slower and looks the same."""
+    if len(t) <= bins:
+        return t, y
+    edges = np.linspace(0, len(t), bins + 1).astype(int)[:-1]
+    return t[edges], pick.reduceat(y, edges)
+
+
 def kalman(tables: dict, triad: str) -> bytes:
     name, factor, unit = _TRIADS[triad]
     offset = 0 if triad == "gyro" else 3
     t = tables["kalman_time_s"]
-    fig, axes = plt.subplots(3, 1, figsize=(9, 6), sharex=True)
+    fig = Figure(figsize=(9, 6))
+    axes = fig.subplots(3, 1, sharex=True)
     for i, ax in enumerate(axes):
         est = tables["kalman_estimate"][:, offset + i] * factor
         band = 3 * tables["kalman_sigma"][:, offset + i] * factor
-        ax.fill_between(t, est - band, est + band, color=_COLORS[i], alpha=0.2, lw=0, label="±3 sigma")
-        ax.plot(t, est, color=_COLORS[i], lw=0.7, label="estimate")
+        tb, low = _envelope(t, est - band, np.minimum)
+        _, high = _envelope(t, est + band, np.maximum)
+        ax.fill_between(tb, low, high, color=_COLORS[i], alpha=0.2, lw=0, label="±3 sigma")
+        tl, lo_line = _envelope(t, est, np.minimum)
+        _, hi_line = _envelope(t, est, np.maximum)
+        # each bin's lowest then highest value: the line's full excursion, at the figure's resolution
+        ax.plot(np.repeat(tl, 2), np.column_stack([lo_line, hi_line]).ravel(), color=_COLORS[i], lw=0.7, label="estimate")
         ax.set_ylabel(f"{'xyz'[i]} ({unit})")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, **OUTSIDE)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-# one BLAS thread per test process: xdist already runs one process per core, and threaded BLAS on the
+# one BLAS thread per test process: xdist already runs a process per core (and one), and threaded BLAS on the
 # small fits here only oversubscribes the machine (measured 8x slower on a loaded 2-core machine)
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
@@ -50,3 +50,10 @@ def with_axes(station_text: str, axes: str) -> str:
     """The built-in station's text with its table axes replaced by ``axes`` (YAML list items)."""
     start = station_text.index("  axes:\n") + len("  axes:\n")
     return station_text[:start] + axes + station_text[station_text.index("  simulation:\n"):]
+
+
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto``: one worker per core and one more, which runs while the others'
+    tests wait on real time (Modbus timeouts, watchdogs, killed processes):
+    170 s instead of 215 s for the default set on 2 cores (measured 2026-12-21)."""
+    return (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1) + 1

@@ -77,3 +77,27 @@ def test_heading_turns_the_base_clockwise_from_north():
     chain = AxisChain(("a",), np.array([[0.0, 0.0, 1.0]]), heading=np.radians(90))
     # base y points along the heading (East at 90 deg)
     assert np.allclose(chain.platform_to_enu_matrix(np.zeros((1, 1)))[0] @ [0, 1, 0], [1, 0, 0], atol=1e-15)
+
+
+@pytest.mark.parametrize("name, axes", CHAINS)
+def test_vectors_turned_axis_by_axis_equal_the_composed_matrices(name, axes):
+    """in_platform (Rodrigues per axis, one matrix where an angle holds over the
+    block) against the composed rotation matrices, on blocks where every axis
+    turns and where only one does."""
+    chain = chain_of(axes)
+    rng = np.random.default_rng(3)
+    vectors = rng.normal(size=(2, 3))
+    for turning in (range(chain.n), [chain.n - 1], [0]):
+        angles = np.tile(rng.uniform(-4, 4, chain.n), (50, 1))
+        for i in turning:
+            angles[:, i] += np.linspace(0.0, 3.0, 50)
+        got, axes_p = (x.transpose(2, 0, 1) for x in chain.in_platform(angles, vectors))  # (N, k, 3)
+        to_base = chain.platform_to_base_matrix(angles)
+        want = np.einsum("nji,kj->nki", to_base, vectors)
+        assert np.allclose(got, want, rtol=0, atol=1e-14)
+        # each axis in platform coordinates: the base vector a_i turned by axes i+1..n only
+        for i in range(chain.n):
+            partial = AxisChain(chain.names[i + 1:], chain.axes[i + 1:]) if i + 1 < chain.n else None
+            want_axis = (np.broadcast_to(chain.axes[i], (50, 3)) if partial is None
+                         else np.einsum("nji,j->ni", partial.platform_to_base_matrix(angles[:, i + 1:]), chain.axes[i]))
+            assert np.allclose(axes_p[:, i], want_axis, rtol=0, atol=1e-14)

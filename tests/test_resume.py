@@ -67,7 +67,7 @@ def test_link_counters_add_up_over_the_sessions_of_a_resumed_run(write, tmp_path
     assert link_counters(outcome.path) == {"table": {"link_requests": 100, "link_polls": 50},
                                            "imus/imu1": {"link_crc_errors": 2, "link_datagrams": 1000}}
     # each session's devices count from zero; the file counts the whole run
-    second = resumed(outcome.path, {"table": {"requests": 7, "polls": 3}, "imu1": {"crc_errors": 1, "datagrams": 400}}, reads=30)
+    second = resumed(outcome.path, {"table": {"requests": 7, "polls": 3}, "imu1": {"crc_errors": 1, "datagrams": 400}}, reads=17)
     assert second.result.status == "aborted"
     third = resumed(outcome.path, {"table": {"requests": 5, "polls": 1}, "imu1": {"crc_errors": 0, "datagrams": 10}})
     assert third.result.status == "complete"
@@ -77,7 +77,7 @@ def test_link_counters_add_up_over_the_sessions_of_a_resumed_run(write, tmp_path
 
 def test_steps_are_numbered_by_their_plan_index_in_plan_show_the_log_and_resume(write, tmp_path):
     procedure = write("short.yaml", SHORT)
-    outcome = aborted_run(procedure, tmp_path / "runs", reads=40)
+    outcome = aborted_run(procedure, tmp_path / "runs", reads=10)
     first = outcome.result.steps_completed
     ordinals = ("1st", "2nd", "3rd", "4th", "5th", "6th")
     r = bench("run", "--resume", str(outcome.path), cwd=tmp_path)

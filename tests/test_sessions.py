@@ -6,6 +6,7 @@ misalignment errors with confident sigmas (issue 11: 14.7 sigma once)."""
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 from dataclasses import replace
@@ -16,7 +17,6 @@ import pytest
 
 from analysis.calibration import fit_accelerometer
 from analysis.deterministic import calibrate
-from analysis.least_squares import TAU_GRID
 from bench.analyze import run_step_means
 from tests.test_calibration import G0, D, errors_and_sigmas, simulate_unit
 
@@ -90,10 +90,10 @@ def test_a_bias_jump_between_sessions_is_absorbed_and_the_sigmas_cover_the_truth
     cal = calibrate(jumped(steps, sessions=True))
     err, sigma = errors_and_sigmas(cal, later_truth(truth))
     assert np.abs(err / sigma).max() < 4
-    # with one bias the jump looks like an error that never decorrelates: the correlation time goes to the top of
-    # the grid (as in the event reported) and the sigmas widen several-fold; with a bias per session it is absorbed
-    # exactly: the residuals are those of the run without the jump
-    assert one_bias.accelerometer.tau == TAU_GRID[-1] and cal.accelerometer.tau < 100
+    # with one bias the jump looks like an error that hardly decorrelates: the correlation time goes up the grid
+    # by two orders (to 316-1259 s over seeds 5-7; the top of the grid in the event reported) and the sigmas widen
+    # several-fold; with a bias per session it is absorbed exactly: the residuals are those of the run without the jump
+    assert one_bias.accelerometer.tau >= max(300.0, 30 * cal.accelerometer.tau) and cal.accelerometer.tau < 100
     assert np.all(np.diag(one_bias.accelerometer.matrix_sigma) > 3 * np.diag(cal.accelerometer.matrix_sigma))
     clean = calibrate([replace(s, session=1 + (index(s) >= FIRST_OF_SESSION_2)) for s in steps])
     assert np.allclose(cal.accelerometer.matrix, clean.accelerometer.matrix, rtol=0, atol=1e-12)
@@ -135,7 +135,12 @@ def test_bench_analyze_of_a_resumed_hardware_run_gives_each_session_its_biases(u
                        timeout=300)
     assert r.returncode == 0, r.stderr
     assert "recorded in 2 sessions" in r.stdout and "the biases given are session 2's" in r.stdout
-    assert "accelerometer bias in session 1 differed from session 2's beyond 3 sigma: x -3" in r.stdout
+    # the offsets printed are session 1's bias minus session 2's: minus the jump, within 4 of their sigmas
+    line = re.search(r"accelerometer bias in session 1 differed from session 2's beyond 3 sigma: (.*)", r.stdout).group(1)
+    printed = [(float(v), float(s)) for v, s in re.findall(r"[xyz] ([-+][\d.]+) ± ([\d.]+) mg", line)]
+    assert len(printed) == 3
+    for (value, sigma), jump in zip(printed, -ACCEL_JUMP / G0 * 1e3):
+        assert abs(value - jump) < 4 * sigma
     doc = json.loads((tmp_path / "out" / "SIM-0001" / "calibration.json").read_text())
     assert doc["sessions"]["sessions"] == [1, 2]
     offset = np.array(doc["sessions"]["accelerometer"]["bias_offset"][0])

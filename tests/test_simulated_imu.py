@@ -189,3 +189,21 @@ def test_quantisation_rounds_outputs(station_text, write):
     s = settle_and_read(st, 2.0)
     steps = s.gyro / (0.01 * D)
     assert np.allclose(steps, np.round(steps), atol=1e-6)
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 63, 64, 65, 8192, 20001])
+def test_gauss_markov_recursion_equals_scipy_lfilter(n):
+    """The simulator's scan for x_k = phi x_{k-1} + w_k against scipy's lfilter,
+    from correlation times far below the sample interval to far above the record."""
+    from scipy.signal import lfilter
+
+    from drivers.sim.stochastic import FirstOrder
+
+    rng = np.random.default_rng(n)
+    phi = np.array([0.0, 0.5, math.exp(-1 / 100), math.exp(-1 / 20_000), math.exp(-1 / 3.6e8)])
+    w, before = rng.normal(size=(len(phi), n)), rng.normal(size=len(phi)) * 3
+    got = FirstOrder(phi)(w, before)
+    for i, p in enumerate(phi):
+        want, _ = lfilter([1.0], [1.0, -p], w[i], zi=[p * before[i]])
+        # 1e-12: near phi = 1 the sums are a random walk's, whose sequential rounding is itself ~1e-13 here
+        assert np.max(np.abs(got[i] - want)) <= 1e-12 * np.max(np.abs(want))

@@ -1,15 +1,64 @@
 """Random error processes of a simulated IMU, generated block by block.
 
-Each process draws from its own generator, so the output is the same however
+Each process draws from its own generator (the Gauss-Markov bias in frames
+counted from the first sample), so the output is the same however
 the stream is cut into blocks (a replayed or resumed run sees the same noise).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import lfilter
 
 from analysis.error_model import Stochastic
+
+FRAME = 8192  # Gauss-Markov samples generated at once, counted from the first: how reads are cut never shows
+
+
+class FirstOrder:
+    """``y_k = phi y_{k-1} + w_k`` per channel, ``phi`` (channels,) in [0, 1):
+    what ``scipy.signal.lfilter([1], [1, -phi], w, zi=[phi * before])`` gives,
+    to a few units in the last place (tested), without importing
+    scipy.signal (0.4 s, a sixth of a simulated calibration's run time).
+
+    In blocks of ``block`` samples: within a block a product with the lower
+    triangular matrix of the powers of phi, across blocks a scan by doubling
+    of the blocks' last values (the same recursion with phi^block). No
+    factor exceeds 1, so the rounding stays at a few ulp.
+    """
+
+    def __init__(self, phi: np.ndarray, block: int = 64):
+        self.phi = np.asarray(phi, dtype=float)
+        self.block = block
+        j = np.arange(block)
+        lag = j[:, None] - j[None, :]
+        self._within = [np.where(lag >= 0, p ** np.maximum(lag, 0), 0.0).T for p in self.phi]  # (B, B), transposed
+        self._from_before = self.phi[:, None] ** (j + 1.0)  # phi^(i+1): what the value before a block adds at i
+
+    def __call__(self, w: np.ndarray, before: np.ndarray) -> np.ndarray:
+        """``w`` (channels, n) from ``y_{-1} = before`` (channels,); returns y (channels, n)."""
+        channels, n = w.shape
+        b = self.block
+        blocks = -(-n // b)
+        padded = np.zeros((channels, blocks * b))  # zeros after the end change nothing before it
+        padded[:, :n] = w
+        out = np.empty_like(padded)
+        for c in range(channels):
+            local = padded[c].reshape(blocks, b) @ self._within[c]
+            ends = _scan(local[:, -1], self.phi[c] ** b, float(before[c]))
+            starts = np.concatenate([[before[c]], ends[:-1]])
+            out[c] = (local + starts[:, None] * self._from_before[c]).ravel()
+        return out[:, :n]
+
+
+def _scan(e: np.ndarray, phi: float, before: float) -> np.ndarray:
+    """``y_k = phi y_{k-1} + e_k`` from ``y_{-1} = before``, by doubling: after the
+    pass with shift d each y_k holds the sum over its last 2d inputs."""
+    y = np.array(e, dtype=float)
+    d, factor = 1, phi
+    while d < len(y) and factor > 0.0:
+        y[d:] += factor * y[:-d]
+        d, factor = 2 * d, factor * factor
+    return y + before * phi ** np.arange(1.0, len(y) + 1.0)
 
 
 class TriadNoise:
@@ -28,17 +77,32 @@ class TriadNoise:
         self.white_sigma = params.white_sigma(rate_hz)
         self.phi = np.exp(-1.0 / (rate_hz * params.correlation_time))
         self.drive_sigma = params.bias_instability * np.sqrt(1.0 - self.phi**2)
-        self.bias = params.bias_instability * np.random.Generator(np.random.PCG64(start_seed)).standard_normal(3)
+        # the value before the first sample, drawn from the stationary distribution
+        self._frame_end = params.bias_instability * np.random.Generator(np.random.PCG64(start_seed)).standard_normal(3)
+        self._frames: list[np.ndarray] = []  # generated bias samples not yet all delivered, (3, FRAME) each
+        self._used = 0  # samples of the first frame delivered
+        self._filter = FirstOrder(self.phi)
         self.quantisation = params.quantisation
 
     def bias_block(self, n: int) -> np.ndarray:
-        """The next ``n`` samples of the Gauss-Markov bias, (n, 3)."""
-        w = self._drive.standard_normal((n, 3)) * self.drive_sigma
+        """The next ``n`` samples of the Gauss-Markov bias, (n, 3). Generated
+        in frames of :data:`FRAME` samples from the first, so the values do
+        not depend on how the stream is cut into blocks."""
+        while FRAME * len(self._frames) - self._used < n:
+            w = self._drive.standard_normal((3, FRAME)) * self.drive_sigma[:, None]
+            frame = self._filter(w, self._frame_end)
+            self._frame_end = frame[:, -1].copy()
+            self._frames.append(frame)
         out = np.empty((n, 3))
-        for i in range(3):
-            out[:, i], _ = lfilter([1.0], [1.0, -self.phi[i]], w[:, i], zi=[self.phi[i] * self.bias[i]])
-        if n:
-            self.bias = out[-1].copy()
+        done = 0
+        while done < n:  # from the frames in turn: no copy of what is not delivered
+            take = min(n - done, FRAME - self._used)
+            out[done : done + take] = self._frames[0][:, self._used : self._used + take].T
+            done += take
+            self._used += take
+            if self._used == FRAME:
+                del self._frames[0]
+                self._used = 0
         return out
 
     def white_block(self, n: int) -> np.ndarray:

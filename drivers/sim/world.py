@@ -11,8 +11,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from analysis.earth import Site
-from analysis.kinematics import AxisChain, lever_arm_acceleration
+from analysis.kinematics import AxisChain
 from analysis.motion_profile import Servo
+from analysis.reference import body_inputs
 from drivers.sim.motion import AxisMotion
 
 
@@ -28,8 +29,6 @@ class World:
         self.site = site
         self.chain = chain
         self.axes = [AxisMotion(servo, c) for c in continuous]
-        self._up_force = np.array([0.0, 0.0, site.gravity])  # specific force at rest, ENU
-        self._earth_rate = site.earth_rate_enu
 
     def now(self) -> float:
         return self.clock.now()
@@ -41,30 +40,15 @@ class World:
 
     def imu_inputs(self, t: np.ndarray, mount: Rotation, lever_arm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """True angular rate relative to inertial space and specific force of an
-        IMU, body frame, at times ``t``: ``(omega rad/s, f m/s^2)``, (N, 3) each.
-
-        Neglected, being far below any IMU's resolution on a lab table:
-        Coriolis acceleration of the lever arm in the Earth frame (~1e-5 m/s^2)
-        and transport rate.
-        """
+        IMU, body frame, at times ``t``: ``(omega rad/s, f m/s^2)``, (N, 3) each
+        (:func:`analysis.reference.body_inputs`, with the table's accelerations)."""
         angles, rates, accelerations = self.axis_motion(t)
         n = len(t)
         still = n > 1 and not rates.any() and not accelerations.any() and not np.ptp(angles, axis=0).any()
         if still:  # a table at rest: one evaluation serves the whole block
             angles, rates, accelerations = angles[:1], rates[:1], accelerations[:1]
-        enu_to_platform = np.swapaxes(self.chain.platform_to_enu_matrix(angles), 1, 2)
-        omega_p, alpha_p = self.chain.motion(angles, rates, accelerations)
-        f_p = enu_to_platform @ self._up_force
-        if np.any(lever_arm):
-            # relative to the base: normal gravity already holds the Earth's centrifugal term
-            f_p = f_p + lever_arm_acceleration(omega_p, alpha_p, lever_arm)
-        omega_p = omega_p + enu_to_platform @ self._earth_rate
-        # body coordinates: v_body = M^T v_platform, i.e. row vectors times M
-        m = mount.as_matrix()
-        omega_b = omega_p @ m
-        f_b = f_p @ m
+        omega_b, f_b = body_inputs(self.chain, self.site, mount.as_matrix(), lever_arm, angles, rates, accelerations)
         if still:
             omega_b = np.repeat(omega_b, n, axis=0)
             f_b = np.repeat(f_b, n, axis=0)
         return omega_b, f_b
-

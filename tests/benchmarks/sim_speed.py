@@ -3,8 +3,8 @@
 Runs the shipped procedures through the real `bench run` command in a
 subprocess (interpreter and CLI start-up included) on the built-in simulated
 station at 1 kHz, and prints for each: simulated run time, wall time, the
-ratio (target: calibration >= 200x real time), and for the 2 h static
-procedure the wall time (target: under 60 s) and the child's peak memory
+ratio (target: calibration >= 500x real time), and for the 2 h static
+procedure the wall time (target: under 10 s) and the child's peak memory
 against the size of what it recorded (target: below it: neither the
 recording nor the noise analysis that follows holds the record whole).
 Both procedures end with their analyses, as `bench run` does them.
@@ -48,7 +48,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         print(f"{'procedure':<20} {'simulated':>11} {'wall':>8} {'x real time':>12} {'peak RSS':>9} {'run file':>9}")
-        for procedure, min_ratio, max_wall in (("calibration.yaml", 200.0, None), ("static.yaml", None, 60.0)):
+        for procedure, min_ratio, max_wall in (("calibration.yaml", 500.0, None), ("static.yaml", None, 10.0)):
             simulated, wall, rss, path = run(procedure, out)
             ratio = simulated / wall
             size = path.stat().st_size
