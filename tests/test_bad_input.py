@@ -6,6 +6,7 @@ created or written over."""
 from __future__ import annotations
 
 import hashlib
+import shutil
 from pathlib import Path
 
 import h5py
@@ -131,26 +132,37 @@ def good_run(tmp_path_factory) -> Path:
     return next(out.glob("*.h5"))
 
 
-def _bad_run_files(folder: Path, good: Path) -> dict[str, tuple[Path, str]]:
-    data = good.read_bytes()
-    truncated = folder / "truncated.h5"
-    truncated.write_bytes(data[: len(data) // 2])
-    text = folder / "notes.h5"
-    text.write_text("these are my notes, not a run\n")
-    newer = folder / "newer.h5"
-    newer.write_bytes(data)
-    with h5py.File(newer, "a") as f:
-        f.attrs["format_version"] = 99
-    other = folder / "other.h5"
-    with h5py.File(other, "w") as f:
-        f.attrs["format"] = "someone-elses"
+def _bad_run_files(folder: Path, good: Path) -> dict[str, tuple]:
+    """Each case: (a function making its bad file in ``folder`` from the good
+    run ``good``, returning its path; the message expected). Made only when
+    asked for: copying the run twelve times for each test was most of this
+    file's time."""
 
-    def broken(name: str, change) -> Path:
-        path = folder / f"{name}.h5"
-        path.write_bytes(data)
-        with h5py.File(path, "a") as f:
-            change(f)
+    def truncated() -> Path:
+        path = folder / "truncated.h5"
+        data = good.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
         return path
+
+    def text() -> Path:
+        path = folder / "notes.h5"
+        path.write_text("these are my notes, not a run\n")
+        return path
+
+    def other() -> Path:
+        path = folder / "other.h5"
+        with h5py.File(path, "w") as f:
+            f.attrs["format"] = "someone-elses"
+        return path
+
+    def broken(name: str, change):
+        def make() -> Path:
+            path = folder / f"{name}.h5"
+            shutil.copyfile(good, path)
+            with h5py.File(path, "a") as f:
+                change(f)
+            return path
+        return make
 
     return {
         "no dut_serials": (broken("noserials", lambda f: f.attrs.__delitem__("dut_serials")), "it lacks dut_serials"),
@@ -164,9 +176,10 @@ def _bad_run_files(folder: Path, good: Path) -> dict[str, tuple[Path, str]]:
         "bad status": (broken("status", lambda f: f.attrs.__setitem__("status", "great")), "status is 'great', expected one of"),
         "truncated": (truncated, "not a readable HDF5 file"),
         "not hdf5": (text, "not a readable HDF5 file"),
-        "newer format": (newer, "format version 99 is newer than this software reads (2); upgrade bench"),
+        "newer format": (broken("newer", lambda f: f.attrs.__setitem__("format_version", 99)),
+                         "format version 99 is newer than this software reads (2); upgrade bench"),
         "not a run file": (other, "not a bench run file (format attribute is 'someone-elses'"),
-        "missing": (folder / "nowhere.h5", "no such file"),
+        "missing": (lambda: folder / "nowhere.h5", "no such file"),
     }
 
 
@@ -174,7 +187,8 @@ def _bad_run_files(folder: Path, good: Path) -> dict[str, tuple[Path, str]]:
 @pytest.mark.parametrize("case", ["truncated", "not hdf5", "newer format", "not a run file", "missing", "no dut_serials", "bad json",
                                   "serials not strings", "version one", "no site", "no steps", "bad status"])
 def test_bad_run_files(command, case, good_run, tmp_path, capsys):
-    path, message = _bad_run_files(tmp_path, good_run)[case]
+    make, message = _bad_run_files(tmp_path, good_run)[case]
+    path = make()
     argv = {"show": ["show", str(path)], "analyze": ["analyze", str(path)], "noise": ["noise", str(path)],
             "report": ["report", str(path)], "replay": ["replay", str(path)], "resume": ["run", "--resume", str(path)],
             "export": ["export", str(path), str(tmp_path / "out.csv")]}[command]
@@ -184,7 +198,8 @@ def test_bad_run_files(command, case, good_run, tmp_path, capsys):
 def test_one_bad_file_does_not_hide_the_others_in_bench_runs(good_run, tmp_path, capsys):
     folder = tmp_path / "runs"
     folder.mkdir()
-    _bad_run_files(folder, good_run)
+    for make, _ in _bad_run_files(folder, good_run).values():
+        make()
     (folder / good_run.name).write_bytes(good_run.read_bytes())
     assert main(["runs", str(folder)]) == 0
     out, err = capsys.readouterr()
