@@ -33,7 +33,7 @@ from drivers.table.protocol import FAULT_FLAGS, AxisFlag, TableStates
 
 log = logging.getLogger("bench")
 
-SETTLE_TICK = 0.25  # s: the longest poll while waiting for the table to settle
+SETTLE_TICK = 0.25  # s: a settling poll lasts at least this or the step's record, at most the clock's tick
 STOPPED_RATE = math.radians(1e-3)  # rad/s: an axis slower than this has stopped
 STOP_TIMEOUT = 60.0  # s allowed for the table to come to rest in the finally path
 
