@@ -149,6 +149,17 @@ def _sum_squares_kernel(x, m, group_m, block, part, parts):
     n_x = len(x)
     k = len(m)
     total = np.zeros(k)
+
+    def block_sum(s, mi, count):  # one block's sum, vectorised (numba inlines it)
+        x0 = x[s:]
+        x1 = x[s + mi:]
+        x2 = x[s + 2 * mi:]
+        acc = 0.0
+        for j in range(count):
+            d = x2[j] - 2.0 * x1[j] + x0[j]
+            acc += d * d
+        return acc
+
     grouped = 0
     while grouped < k and m[grouped] <= group_m:
         grouped += 1
@@ -157,33 +168,16 @@ def _sum_squares_kernel(x, m, group_m, block, part, parts):
         for b in range(blocks * part // parts, blocks * (part + 1) // parts):
             s = b * block
             for i in range(grouped):
-                mi = m[i]
-                count = min(block, n_x - 2 * mi - s)
+                count = min(block, n_x - 2 * m[i] - s)
                 if count <= 0:
                     continue  # this m's second differences have ended
-                x0 = x[s:]
-                x1 = x[s + mi:]
-                x2 = x[s + 2 * mi:]
-                acc = 0.0
-                for j in range(count):
-                    d = x2[j] - 2.0 * x1[j] + x0[j]
-                    acc += d * d
-                total[i] += acc
+                total[i] += block_sum(s, m[i], count)
     for i in range(grouped, k):
-        mi = m[i]
-        terms = n_x - 2 * mi
+        terms = n_x - 2 * m[i]
         blocks = (terms + block - 1) // block
         for b in range(blocks * part // parts, blocks * (part + 1) // parts):
             s = b * block
-            count = min(block, terms - s)
-            x0 = x[s:]
-            x1 = x[s + mi:]
-            x2 = x[s + 2 * mi:]
-            acc = 0.0
-            for j in range(count):
-                d = x2[j] - 2.0 * x1[j] + x0[j]
-                acc += d * d
-            total[i] += acc
+            total[i] += block_sum(s, m[i], min(block, terms - s))
     return total
 
 

@@ -9,10 +9,9 @@ import math
 import sys
 import traceback
 from pathlib import Path
-
-from bench import __version__
 from typing import TYPE_CHECKING
 
+from bench import __version__
 from bench.faults import FAULT_KINDS
 from common.errors import BenchError, PlanRefused
 from common.names import check_label, check_serial
@@ -240,7 +239,7 @@ def cmd_import(args) -> int:
     limits = _load_limits(args.limits)
     path, imported = import_recording(args.recording, args.out, args.dut, args.latitude, args.height, args.operator or "",
                                       analyses, __version__, report=lambda text: print(text, file=sys.stderr))
-    return _after_import(args.recording, path, imported, limits, args.operator, "imported", getattr(args, "quiet", False))
+    return _after_import(args.recording, path, imported, limits, args.operator, "imported")
 
 
 def _after_import(source, path, imported, limits, operator, done: str, quiet: bool = False) -> int:

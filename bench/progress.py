@@ -99,6 +99,15 @@ class _Redirect:
         self._stack.close()
 
 
+def _end(line: _Line | None, redirect: _Redirect | None) -> None:
+    """Close a line (its last state and a newline) and then its log redirection; nothing without a line."""
+    if line is not None:
+        try:
+            line.close()
+        finally:
+            redirect.close()
+
+
 class Progress:
     """The progress of a run, from its events. ``estimated`` is the plan's
     duration in run time (s); the fraction done is measured by it (a step
@@ -163,11 +172,7 @@ class Progress:
     def close(self) -> None:
         """End the line with its last state and a newline (once; later calls do nothing)."""
         line, self.line = self.line, None
-        if line is not None:
-            try:
-                line.close()
-            finally:
-                self._redirect.close()
+        _end(line, self._redirect)
 
 
 class Phases:
@@ -281,8 +286,4 @@ class Phases:
             self._thread = None
         with self._lock:
             line, self.line = self.line, None
-        if line is not None:
-            try:
-                line.close()
-            finally:
-                self._redirect.close()
+        _end(line, self._redirect)

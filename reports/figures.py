@@ -18,13 +18,15 @@ _TRIADS = {"accel": ("accelerometer", 1e3 / _G0, "mg"), "gyro": ("gyroscope", 1 
 OUTSIDE = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "borderaxespad": 0.0}
 
 
-def _png(fig) -> bytes:
+def _png(fig, title: str = "") -> bytes:
     """The figure as PNG, with margins fixed in inches (room for the tick labels,
     the titles and, on the right, the legends beside the axes) rather than
     found by ``bbox_inches="tight"``, which draws the figure twice: half the
-    time of a calibration's report."""
+    time of a calibration's report. ``title``: the figure's title, above all its axes."""
+    if title:
+        fig.suptitle(title)
     width, height = fig.get_size_inches()
-    top = 0.65 if fig._suptitle is not None else 0.35
+    top = 0.65 if title else 0.35
     fig.subplots_adjust(left=0.85 / width, right=1 - 1.5 / width, bottom=0.55 / height, top=1 - top / height)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
@@ -51,8 +53,7 @@ def step_errors(steps: dict, omega: np.ndarray, force: np.ndarray) -> bytes:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7, **OUTSIDE)
     axes[1].set_xlabel("step (static positions, then rate plateaus shaded)")
-    fig.suptitle("Step means against the reference: raw and compensated")
-    return _png(fig)
+    return _png(fig, "Step means against the reference: raw and compensated")
 
 
 def residual_bars(residuals: dict) -> bytes:
@@ -153,5 +154,4 @@ def kalman(tables: dict, triad: str) -> bytes:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, **OUTSIDE)
     axes[-1].set_xlabel("time in the record (s)")
-    fig.suptitle(f"{name}: Kalman estimate of the Gauss-Markov bias instability")
-    return _png(fig)
+    return _png(fig, f"{name}: Kalman estimate of the Gauss-Markov bias instability")

@@ -18,7 +18,7 @@ class FirstOrder:
     """``y_k = phi y_{k-1} + w_k`` per channel, ``phi`` (channels,) in [0, 1):
     what ``scipy.signal.lfilter([1], [1, -phi], w, zi=[phi * before])`` gives,
     to a few units in the last place (tested), without importing
-    scipy.signal (0.4 s, a sixth of a simulated calibration's run time).
+    scipy.signal (0.4 s, a tenth of a simulated calibration's run time).
 
     In blocks of ``block`` samples: within a block a product with the lower
     triangular matrix of the powers of phi, across blocks a scan by doubling
