@@ -40,8 +40,8 @@ compile in every process and serve only from NUMBA_MIN_SAMPLES_UNCACHED
 samples.
 
 Confidence intervals: chi-square with Greenhall's equivalent degrees of
-freedom (Greenhall and Riley, 2003: what Stable32 uses; allantools'
-implementation), the noise type at each tau identified by the lag-1
+freedom (Greenhall and Riley, 2003: what Stable32 uses; :mod:`analysis.greenhall`,
+equal to allantools' implementation), the noise type at each tau identified by the lag-1
 autocorrelation method (Riley and Greenhall, 2004) among the types of rate
 data, alpha 0 (white rate noise), -1 (flicker) and -2 (rate random walk), by
 default. Where fewer than 32 blocks leave the method nothing to go on, the
@@ -64,6 +64,8 @@ from types import SimpleNamespace
 import numpy as np
 from scipy.special import chdtri  # chi-square quantiles: scipy.stats would cost 0.3 s to import
 from threadpoolctl import threadpool_limits
+
+from analysis import greenhall
 
 RATE_TYPES = (-2, 0)  # noise exponents of rate data: rate random walk, flicker, white rate noise
 CHUNK = 1 << 13  # second differences evaluated at once: 64 KiB, measured fastest here (5.1 s vs 6-7 s for 16-64 Ki)
@@ -289,15 +291,13 @@ def edf_overlapping(n_phase: int, m: int, alpha: int) -> float:
     power-law noise of exponent ``alpha`` (2 white PM ... -2 random-walk FM;
     for rate data of an IMU: 0 white rate noise, -1 flicker, -2 rate random
     walk), ``n_phase`` integrated points, averaging factor ``m``: Greenhall's
-    algorithm (allantools.edf_greenhall)."""
+    algorithm (:mod:`analysis.greenhall`, equal to allantools.edf_greenhall)."""
     return _edf_greenhall(int(n_phase), int(m), int(alpha))
 
 
 @lru_cache(maxsize=1 << 12)  # the same for every channel of a record
 def _edf_greenhall(n_phase: int, m: int, alpha: int) -> float:
-    import allantools  # when first needed: it imports scipy.stats and scipy.signal (0.5 s)
-
-    return float(allantools.edf_greenhall(alpha=alpha, d=2, m=m, N=n_phase, overlapping=True, modified=False))
+    return greenhall.edf(alpha, 2, m, n_phase, overlapping=True)
 
 
 def noise_exponent(x: np.ndarray, m: int, alpha_range: tuple[int, int] = RATE_TYPES) -> int | None:

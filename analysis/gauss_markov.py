@@ -18,7 +18,8 @@ steady-state gain. :func:`track` computes the exact gain sequence while it
 still changes (a scalar recursion per distinct parameter set), solves the
 time-varying state recursion over that stretch in closed form, then runs the
 remaining samples, where the filter is linear and time-invariant to machine
-precision, through ``scipy.signal.lfilter``. It agrees with
+precision, through :class:`analysis.recursion.FirstOrder` (what
+``scipy.signal.lfilter`` gives, without its 0.4 s import). It agrees with
 ``filterpy.kalman.KalmanFilter`` run the same way (tested to 1e-9).
 :class:`Tracker` is the same filter for one sample at a time (real-time use).
 Units: whatever the inputs are in, consistently (SI in the bench).
@@ -29,9 +30,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
 
 from analysis.error_model import white_noise_sigma
+from analysis.recursion import FirstOrder
 
 GAIN_CONVERGED = 1e-15  # relative change of the gain below which the filter is taken as stationary
 CONVERGED_WITHIN = 0.05  # posterior deviation within 5 % of steady state counts as converged
@@ -151,8 +152,9 @@ def track(z, rate_hz: float, sigma, tau_s, noise_density) -> TrackResult:
     if k < n:
         steady_gain = gains[-1]
         a = model.phi * (1.0 - steady_gain)
-        for ch in range(c):
-            estimate[k:, ch], _ = lfilter([steady_gain[ch]], [1.0, -a[ch]], z2[k:, ch], zi=[a[ch] * x[ch]])
+        steady = estimate[k:].T  # filled in place: no copy of a long record
+        np.multiply(steady_gain[:, None], z2[k:].T, out=steady)
+        FirstOrder(a)(steady, x, out=steady)
         variance[k:] = variances[-1]
     convergence = _convergence(variances) / rate_hz
     if single:

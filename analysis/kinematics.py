@@ -106,7 +106,7 @@ class AxisChain:
             a = self.axes[i]
             theta = angles[:, i]
             v = carried[: k + i]
-            if not np.ptp(theta):
+            if not (theta != theta[0]).any():
                 # one angle over the block: one matrix, R^T v
                 v[:] = np.einsum("ji,mjn->min", Rotation.from_rotvec(theta[0] * a).as_matrix(), v)
             else:

@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import math
+import os
 import sys
 import traceback
 from pathlib import Path
@@ -102,11 +103,22 @@ def cmd_run(args) -> int:
     if not config.simulated and has_prompts and not args.yes and not sys.stdin.isatty():
         raise BenchError("the procedure has prompts but there is no terminal to answer them; use --yes to answer them automatically")
     operator = AutoOperator() if config.simulated or args.yes else TerminalOperator()
+    helper = _post_run_helper(args, plan, limits)
     progress = Progress(len(plan.steps), plan.estimated_duration, enabled=not args.quiet)
     try:
         outcome = run_plan(plan, args.out, operator, seed=args.seed, operator_name=args.operator or "", subscribers=(progress,))
+    except BaseException:
+        if helper is not None:
+            helper.cancel()
+        raise
     finally:  # the line ends before anything else is printed, even when the run raised
         progress.close()
+    if helper is not None and not outcome.file_broken:
+        code = helper.hand_over(outcome)
+        if code is not None:
+            return code
+    elif helper is not None:
+        helper.cancel()
     return _ended(plan, outcome, limits, args.operator, args.quiet)
 
 
@@ -169,6 +181,18 @@ def cmd_replay(args) -> int:
     finally:
         progress.close()
     return _ended(plan, outcome, limits, None, args.quiet)
+
+
+def _post_run_helper(args, plan, limits):
+    """A :class:`bench.postrun.PostRun` for the analyses and report after
+    the run, when there are any and the CLI runs as the ``bench`` command."""
+    if not args.post_run_helper or not (plan.procedure.analyses or limits is not None):
+        return None
+    from bench.postrun import PostRun
+
+    modules = ("bench.pipeline",) + (("bench.noise",) if "noise" in plan.procedure.analyses else ())
+    return PostRun(lambda outcome: _handled(lambda: _ended(plan, outcome, limits, args.operator, args.quiet), args.debug),
+                   modules)
 
 
 def _ended(plan, outcome, limits, operator: str | None, quiet: bool = False) -> int:
@@ -706,15 +730,28 @@ def build_parser() -> argparse.ArgumentParser:
 EXIT_INTERNAL = 3
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, post_run_helper: bool = False) -> int:
+    """The CLI. ``post_run_helper``: a run's analyses and report are done by
+    a process forked before it (:mod:`bench.postrun`), as the ``bench``
+    command does; called in-process (tests, scripts), all is done here."""
     args = build_parser().parse_args(argv)
+    args.post_run_helper = post_run_helper
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s",
                         stream=sys.stderr)
-    try:
+
+    def command() -> int:
         _check_names(args)
         return args.func(args)
+
+    return _handled(command, args.debug)
+
+
+def _handled(call, debug: bool) -> int:
+    """``call()``'s exit code, every failure a message and an exit code, not a traceback."""
+    try:
+        return call()
     except BenchError as exc:
-        if args.debug:
+        if debug:
             traceback.print_exc()
         print(f"bench: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -725,17 +762,40 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.close()
         return EXIT_OK
     except OSError as exc:  # the environment: a folder that is a file, no permission, a full disk
-        if args.debug:
+        if debug:
             traceback.print_exc()
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"bench: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_USAGE
     except Exception as exc:  # a bug: say so plainly; the traceback only on request
-        if args.debug:
+        if debug:
             traceback.print_exc()
         print(f"bench: internal error: {type(exc).__name__}: {exc} (run again with --debug for the traceback, "
               "and please report it)", file=sys.stderr)
         return EXIT_INTERNAL
+
+
+def entry() -> None:
+    """The `bench` command: `main`, then an exit that skips the interpreter's teardown.
+
+    Tearing down numpy, scipy, h5py and matplotlib module by module after a
+    finished command took 0.5-0.6 s of a 5 s simulated calibration (measured
+    2026-12-21, docs/simulation.md#speed) and does nothing a user needs: every
+    file a command writes is closed by the command itself (runstore, records
+    and reports use context managers), the worker threads are daemons, and
+    the output streams and log handlers are flushed here. Under a profiler,
+    a tracer or coverage the exit is the ordinary one, so they write their data.
+    """
+    code = main(post_run_helper=True)
+    if sys.gettrace() or sys.getprofile() or "coverage" in sys.modules:
+        sys.exit(code)  # a profiler or coverage writes its data at exit: let it
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: the reader went away, nothing left to say
+            pass
+    os._exit(code)
 
 
 def _check_names(args) -> None:

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import io
+import multiprocessing
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 from matplotlib.figure import Figure  # not pyplot: no backend, no global figure list, 0.2 s less to import
@@ -16,6 +20,26 @@ _TRIADS = {"accel": ("accelerometer", 1e3 / _G0, "mg"), "gyro": ("gyroscope", 1 
 
 # legends stand beside the axes, never on the data (the saved figure grows to hold them)
 OUTSIDE = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "borderaxespad": 0.0}
+
+
+def draw(jobs: list[tuple]) -> list[bytes]:
+    """``[function(*args) for function, *args in jobs]``, each a figure of this
+    module, on two cores: the second half of the jobs is drawn by a forked
+    copy of this process while this one draws the first (matplotlib is
+    single-threaded; a fork starts with it imported and costs milliseconds).
+    0.6 s of a static run's 1.3 s of figures (measured 2026-12-21,
+    docs/simulation.md#speed). Where fork is not safe (not Linux) or a
+    single job is asked, all are drawn here."""
+    here = lambda part: [function(*args) for function, *args in part]  # noqa: E731
+    if len(jobs) < 2 or not sys.platform.startswith("linux"):
+        return here(jobs)
+    half = (len(jobs) + 1) // 2
+    try:
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork")) as pool:
+            later = [pool.submit(*job) for job in jobs[half:]]
+            return here(jobs[:half]) + [f.result() for f in later]
+    except (OSError, BrokenProcessPool):  # no second process to be had (a process limit, no memory): all here
+        return here(jobs)
 
 
 def _png(fig, title: str = "") -> bytes:

@@ -43,8 +43,23 @@ def _fmt(x) -> str:
     return f"{x:.5g}"
 
 
-def _image(png: bytes, alt: str) -> dict:
-    return {"data": base64.b64encode(png).decode("ascii"), "alt": alt}
+class _Figures:
+    """The report's figures, asked for while its sections are built and drawn
+    together at the end (:func:`reports.figures.draw`, on two cores)."""
+
+    def __init__(self):
+        self.jobs: list[tuple] = []
+        self.images: list[dict] = []
+
+    def image(self, alt: str, function, *args) -> dict:
+        """The image the template shows, its data filled in by :meth:`draw`."""
+        self.jobs.append((function, *args))
+        self.images.append({"data": "", "alt": alt})
+        return self.images[-1]
+
+    def draw(self) -> None:
+        for image, png in zip(self.images, figures.draw(self.jobs)):
+            image["data"] = base64.b64encode(png).decode("ascii")
 
 
 def _matrix_text(name: str, m, factor: float = 1.0) -> str:
@@ -100,7 +115,7 @@ def _calibration_table(doc: dict, units: dict) -> list[dict]:
     return out
 
 
-def _calibration_section(run: RunResults, imu: str, serial: str, units: dict) -> dict:
+def _calibration_section(run: RunResults, imu: str, serial: str, units: dict, figs: _Figures) -> dict:
     attrs = run.analyses.get("calibration", {}).get(imu)
     if not attrs:
         return {}
@@ -123,12 +138,12 @@ def _calibration_section(run: RunResults, imu: str, serial: str, units: dict) ->
         "calibration_si": si,
         "calibration_path": str(folder / "calibration.json"),
         "header_path": str(header) if header.exists() else "",
-        "calibration_images": [_image(figures.step_errors(steps, omega, force), "step errors raw and compensated"),
-                               _image(figures.residual_bars(attrs), "residuals before and after compensation")],
+        "calibration_images": [figs.image("step errors raw and compensated", figures.step_errors, steps, omega, force),
+                               figs.image("residuals before and after compensation", figures.residual_bars, dict(attrs))],
     }
 
 
-def _noise_section(run: RunResults, imu: str) -> dict:
+def _noise_section(run: RunResults, imu: str, figs: _Figures) -> dict:
     attrs = run.analyses.get("noise", {}).get(imu)
     if not attrs:
         return {}
@@ -152,8 +167,8 @@ def _noise_section(run: RunResults, imu: str) -> dict:
         rows.append({"term": "fit chi2 / dof", "cells": [f"{channels[n]['fit']['chi2']:.1f} / {channels[n]['fit']['dof']}"
                                                            for n in names], "unit": ""})
         tables_out.append({"title": title, "channels": names, "rows": rows})
-    images = [_image(figures.allan(tables, channels, t), f"{t} Allan deviation") for t in ("gyro", "accel")]
-    images += [_image(figures.kalman(tables, t), f"{t} Kalman bias estimate") for t in ("gyro", "accel")]
+    images = [figs.image(f"{t} Allan deviation", figures.allan, tables, channels, t) for t in ("gyro", "accel")]
+    images += [figs.image(f"{t} Kalman bias estimate", figures.kalman, tables, t) for t in ("gyro", "accel")]
     return {"noise": tables_out, "noise_images": images, "noise_legend": NOISE_LEGEND}
 
 
@@ -199,8 +214,10 @@ def render(run: RunResults, record: AcceptanceRecord) -> str:
     env = jinja2.Environment(loader=jinja2.PackageLoader("reports", "templates"), autoescape=True,
                              undefined=jinja2.StrictUndefined)
     units = _units(record)
-    sections = {d.imu: {**_calibration_section(run, d.imu, d.serial, units), **_noise_section(run, d.imu)}
+    figs = _Figures()
+    sections = {d.imu: {**_calibration_section(run, d.imu, d.serial, units, figs), **_noise_section(run, d.imu, figs)}
                 for d in record.duts}
+    figs.draw()
     return env.get_template("report.html.j2").render(record=record, sections=sections, fmt=_fmt,
                                                      conditions=_conditions(run))
 

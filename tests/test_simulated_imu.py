@@ -197,7 +197,7 @@ def test_gauss_markov_recursion_equals_scipy_lfilter(n):
     from correlation times far below the sample interval to far above the record."""
     from scipy.signal import lfilter
 
-    from drivers.sim.stochastic import FirstOrder
+    from analysis.recursion import FirstOrder
 
     rng = np.random.default_rng(n)
     phi = np.array([0.0, 0.5, math.exp(-1 / 100), math.exp(-1 / 20_000), math.exp(-1 / 3.6e8)])

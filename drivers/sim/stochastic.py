@@ -10,55 +10,9 @@ from __future__ import annotations
 import numpy as np
 
 from analysis.error_model import Stochastic
+from analysis.recursion import FirstOrder
 
 FRAME = 8192  # Gauss-Markov samples generated at once, counted from the first: how reads are cut never shows
-
-
-class FirstOrder:
-    """``y_k = phi y_{k-1} + w_k`` per channel, ``phi`` (channels,) in [0, 1):
-    what ``scipy.signal.lfilter([1], [1, -phi], w, zi=[phi * before])`` gives,
-    to a few units in the last place (tested), without importing
-    scipy.signal (0.4 s, a tenth of a simulated calibration's run time).
-
-    In blocks of ``block`` samples: within a block a product with the lower
-    triangular matrix of the powers of phi, across blocks a scan by doubling
-    of the blocks' last values (the same recursion with phi^block). No
-    factor exceeds 1, so the rounding stays at a few ulp.
-    """
-
-    def __init__(self, phi: np.ndarray, block: int = 64):
-        self.phi = np.asarray(phi, dtype=float)
-        self.block = block
-        j = np.arange(block)
-        lag = j[:, None] - j[None, :]
-        self._within = [np.where(lag >= 0, p ** np.maximum(lag, 0), 0.0).T for p in self.phi]  # (B, B), transposed
-        self._from_before = self.phi[:, None] ** (j + 1.0)  # phi^(i+1): what the value before a block adds at i
-
-    def __call__(self, w: np.ndarray, before: np.ndarray) -> np.ndarray:
-        """``w`` (channels, n) from ``y_{-1} = before`` (channels,); returns y (channels, n)."""
-        channels, n = w.shape
-        b = self.block
-        blocks = -(-n // b)
-        padded = np.zeros((channels, blocks * b))  # zeros after the end change nothing before it
-        padded[:, :n] = w
-        out = np.empty_like(padded)
-        for c in range(channels):
-            local = padded[c].reshape(blocks, b) @ self._within[c]
-            ends = _scan(local[:, -1], self.phi[c] ** b, float(before[c]))
-            starts = np.concatenate([[before[c]], ends[:-1]])
-            out[c] = (local + starts[:, None] * self._from_before[c]).ravel()
-        return out[:, :n]
-
-
-def _scan(e: np.ndarray, phi: float, before: float) -> np.ndarray:
-    """``y_k = phi y_{k-1} + e_k`` from ``y_{-1} = before``, by doubling: after the
-    pass with shift d each y_k holds the sum over its last 2d inputs."""
-    y = np.array(e, dtype=float)
-    d, factor = 1, phi
-    while d < len(y) and factor > 0.0:
-        y[d:] += factor * y[:-d]
-        d, factor = 2 * d, factor * factor
-    return y + before * phi ** np.arange(1.0, len(y) + 1.0)
 
 
 class TriadNoise:
