@@ -53,6 +53,11 @@ BUFFERED_SECONDS = 60.0
 # Samples go to disk as they are written, not held in HDF5's chunk cache until the flush: a flush then
 # writes metadata only, which keeps short the moment in which a kill finds the file half updated.
 NO_CHUNK_CACHE = 0
+# New metadata (a step's groups, datasets and attributes) is carved from blocks of this size. A kill
+# between HDF5 writing an object's metadata and the superblock that moves the end of the file past its
+# block leaves a file that does not open ("addr overflow"): with HDF5's 2 KiB blocks nearly every
+# step's flush had that moment, with 1 MiB blocks a run has a few (a calibration's metadata is ~2 MiB).
+META_BLOCK = 1 << 20
 log = logging.getLogger("bench")
 _STR = h5py.string_dtype()
 
@@ -239,7 +244,7 @@ class RunWriter:
         # creation leaves a stray '.NAME.partial', never a run file that does not open
         partial = self.path.with_name(f".{self.path.name}.partial")
         try:
-            self.file = h5py.File(partial, "w", rdcc_nbytes=NO_CHUNK_CACHE)
+            self.file = _writable(partial, "w")
         except BaseException:
             self.reserve.release()
             raise
@@ -325,7 +330,7 @@ class RunWriter:
         self.path = Path(path)
         self._devices(plan)
         try:
-            self.file = f = h5py.File(self.path, "r+", rdcc_nbytes=NO_CHUNK_CACHE)
+            self.file = f = _writable(self.path, "r+")
         except OSError as exc:
             if "lock" in str(exc).lower():
                 raise RunFileError(f"{path}: open for writing by another process (is the run still going?)") from None
@@ -439,6 +444,21 @@ class RunWriter:
         if not self.broken:
             self.file.close()
         self.reserve.release()
+
+
+def _writable(path: Path, mode: str) -> h5py.File:
+    """A run file open for writing the crash-safe way: samples straight to
+    disk (:data:`NO_CHUNK_CACHE`), metadata in large blocks
+    (:data:`META_BLOCK`), and none of it written by HDF5 on its own between
+    the writer's flushes (the metadata cache never evicts: a run file's
+    metadata is a few MiB), so that what is on disk is what the last flush
+    put there."""
+    f = h5py.File(path, mode, rdcc_nbytes=NO_CHUNK_CACHE, meta_block_size=META_BLOCK)
+    config = f.id.get_mdc_config()
+    config.incr_mode = config.flash_incr_mode = config.decr_mode = 0  # H5C_*__off: what turning evictions off requires
+    config.evictions_enabled = False
+    f.id.set_mdc_config(config)
+    return f
 
 
 class RunRecorder:
