@@ -355,10 +355,15 @@ def overlapping_adev(rate, rate_hz: float, taus_s=None, alpha=None, alpha_range:
     ``rate_hz``, with 68.3 % confidence intervals. ``alpha`` fixes the noise
     exponent per tau (an int or one per tau, as Stable32 lists it); by default
     it is identified from the data at every tau, among ``alpha_range``
-    (the rate-data types; (-2, 2) for an oscillator's frequency data)."""
+    (the rate-data types; (-2, 2) for an oscillator's frequency data).
+    Raises ValueError, naming the first, for samples that are not finite."""
     y = np.asarray(rate)
     single = y.ndim == 1
     y2 = y.reshape(len(y), -1)
+    if not np.isfinite(y2).all():
+        rows = np.flatnonzero(~np.isfinite(y2).all(axis=1))
+        raise ValueError(f"rate: {len(rows)} sample(s) not finite, the first at index {rows[0]}: "
+                         "the Allan deviation needs finite samples")
     m = averaging_factors(len(y2), rate_hz, taus_s)
     shape = (len(m), y2.shape[1])
     out, low, high, edf, alphas = (np.empty(shape) for _ in range(5))

@@ -160,6 +160,10 @@ def analyse_channels(imu: str, label: str, rate_hz: float, n: int, channel, meas
         what = f"{imu} {CHANNELS[c].replace('_', ' ')}"
         progress.show(f"{what}: reading")
         y = channel(c)
+        if not np.isfinite(y).all():
+            bad = np.flatnonzero(~np.isfinite(y))
+            raise RunFileError(f"{CHANNELS[c]} of {imu} over {label} holds {len(bad)} value(s) that are not finite "
+                               f"(NaN or infinite), the first at sample {bad[0]}: the noise analysis needs finite samples")
         if not np.ptp(y) > 0:
             raise RunFileError(f"{CHANNELS[c]} of {imu} is constant over {label} (a stuck or saturated output): "
                                "it has no noise to analyse")

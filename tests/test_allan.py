@@ -229,20 +229,17 @@ def test_tiny_series_and_the_longest_tau(path, n):
         overlapping_adev(y[:2], 1.0)
 
 
-@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
-def test_nan_and_inf_input_behave_as_before(path):
-    """As the numpy code always did: NaN (or inf) in the data gives NaN deviations where the noise
-    type is given, and the noise identification fails on it (round() of a NaN exponent)."""
+def test_nan_and_inf_input_are_refused_with_or_without_a_given_noise_type(path):
+    """Before, NaN (or inf) gave NaN deviations where the noise type was given
+    and "cannot convert float NaN to integer" where it was identified: now
+    both are refused, naming the first such sample."""
     y = mixed_noise(5_000)[:, 0]
     for bad in (np.nan, np.inf):
         z = y.copy()
         z[100] = bad
-        r = overlapping_adev(z, 10.0, alpha=0)
-        assert np.all(np.isnan(r.adev)) and np.all(np.isnan(r.low)) and np.all(np.isnan(r.high))
-        assert np.all(np.isfinite(r.edf))
-        with pytest.raises(ValueError, match="NaN"):
-            overlapping_adev(z, 10.0)
-    assert np.all(np.isnan(overlapping_adev(np.full(100, np.nan), 1.0, np.array([1.0, 10.0]), alpha=0).adev))
+        for alpha in (0, None):
+            with pytest.raises(ValueError, match="1 sample.s. not finite, the first at index 100"):
+                overlapping_adev(z, 10.0, alpha=alpha)
 
 
 def test_the_numpy_path_is_chosen_when_asked_or_small(monkeypatch):
@@ -282,3 +279,21 @@ def test_without_numba_or_its_cache(monkeypatch):
         assert allan._kernels(allan.NUMBA_MIN_SAMPLES_UNCACHED) is not None
     finally:
         allan._compiled.cache_clear()
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_samples_that_are_not_finite_are_refused_by_name(bad):
+    y = np.random.default_rng(1).normal(size=(10_000, 2))
+    y[[100, 2000], 1] = bad
+    with pytest.raises(ValueError, match="2 sample.s. not finite, the first at index 100"):
+        overlapping_adev(y, 100.0)
+
+
+def test_a_run_channel_that_is_not_finite_is_refused_by_name():
+    from bench.noise import analyse_channels
+    from bench.runstore import RunFileError
+
+    data = np.random.default_rng(2).normal(size=(20_000, 6))
+    data[7, 4] = np.nan
+    with pytest.raises(RunFileError, match=r"accel_y of imu1 over 0: static holds 1 value\(s\) that are not finite .* sample 7"):
+        analyse_channels("imu1", "0: static", 100.0, len(data), lambda c: data[:, c].copy(), lambda c, y: y - y.mean())
