@@ -41,8 +41,8 @@ samples.
 
 Confidence intervals: chi-square with Greenhall's equivalent degrees of
 freedom (Greenhall and Riley, 2003: what Stable32 uses; :mod:`analysis.greenhall`,
-equal to allantools' implementation), the noise type at each tau identified by the lag-1
-autocorrelation method (Riley and Greenhall, 2004) among the types of rate
+equal to allantools' implementation), the noise type at each tau identified
+by the lag-1 autocorrelation method (Riley and Greenhall, 2004) among the types of rate
 data, alpha 0 (white rate noise), -1 (flicker) and -2 (rate random walk), by
 default. Where fewer than 32 blocks leave the method nothing to go on, the
 type of these giving the fewest degrees of freedom is taken (the widest

@@ -67,9 +67,9 @@ def _basic_sum(j: int, big_m: float, s: float, f: float, alpha: int, d: int) -> 
     return float(ends[0] + (1.0 - j / big_m) * ends[1] + inner)
 
 
-def _inverse(j: int, big_m: float, s: float, f: float, alpha: int, d: int, scale_f: float | None = None) -> float:
-    """1/edf from the exact sum, normalised by sz(0) with filter ``scale_f`` (default ``f``)."""
-    zero = float(_sz(np.array([0.0]), f if scale_f is None else scale_f, alpha, d)[0])
+def _inverse(j: int, big_m: float, s: float, f: float, alpha: int, d: int) -> float:
+    """1/edf from the exact sum, normalised by sz(0)."""
+    zero = float(_sz(np.array([0.0]), f, alpha, d)[0])
     return _basic_sum(j, big_m, s, f, alpha, d) / (zero * zero * big_m)
 
 

@@ -6,7 +6,6 @@ import argparse
 import json
 import logging
 import math
-import os
 import sys
 import traceback
 from pathlib import Path
@@ -16,6 +15,7 @@ from bench import __version__
 from bench.faults import FAULT_KINDS
 from common.errors import BenchError, PlanRefused
 from common.names import check_label, check_serial
+from common.process import exit_now
 
 if TYPE_CHECKING:
     from bench.plan import Plan
@@ -201,17 +201,13 @@ def _ended(plan, outcome, limits, operator: str | None, quiet: bool = False) -> 
     exit; the process then ends here without HDF5's teardown, the file as it
     was on disk (its complete steps intact, ``bench run --resume`` once there
     is room)."""
-    import os
-
     if not outcome.file_broken:
         return _after_run(plan, outcome, limits, operator, quiet)
     result = outcome.result
     print(f"run {outcome.run_id}: {result.status}, {result.steps_completed}/{len(plan.steps)} steps -> {outcome.path}")
     print(f"reason: {result.reason}; the run file could not be completed: its complete steps are kept, "
           f"bench run --resume {outcome.path} continues it once there is room", file=sys.stderr)
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(EXIT_ABORTED)
+    exit_now(EXIT_ABORTED)
 
 
 def _after_run(plan, outcome, limits, operator: str | None, quiet: bool = False) -> int:
@@ -789,13 +785,7 @@ def entry() -> None:
     code = main(post_run_helper=True)
     if sys.gettrace() or sys.getprofile() or "coverage" in sys.modules:
         sys.exit(code)  # a profiler or coverage writes its data at exit: let it
-    logging.shutdown()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):  # a closed pipe: the reader went away, nothing left to say
-            pass
-    os._exit(code)
+    exit_now(code)
 
 
 def _check_names(args) -> None:

@@ -28,6 +28,8 @@ import signal
 import sys
 from typing import Callable
 
+from common.process import exit_now
+
 SIGNALLED = 3  # the exit code when the helper was killed by a signal: the CLI's internal-error code
 INTERRUPTED = 130  # Ctrl-C, as a shell counts it
 
@@ -115,9 +117,4 @@ def _helper(parent: int, receive, send, work: Callable[[object], int], modules: 
         code = work(value)
     except KeyboardInterrupt:  # before ``work`` could catch it itself: no traceback, the usual code
         code = INTERRUPTED
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):
-            pass
-    os._exit(code)
+    exit_now(code)
