@@ -775,7 +775,7 @@ def entry() -> None:
     """The `bench` command: `main`, then an exit that skips the interpreter's teardown.
 
     Tearing down numpy, scipy, h5py and matplotlib module by module after a
-    finished command took 0.5-0.6 s of a 5 s simulated calibration (measured
+    finished command took 0.27-0.6 s of a 3-5 s simulated calibration (measured
     2026-12-21, docs/simulation.md#speed) and does nothing a user needs: every
     file a command writes is closed by the command itself (runstore, records
     and reports use context managers), the worker threads are daemons, and

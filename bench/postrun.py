@@ -2,7 +2,7 @@
 
 A simulated run keeps one core busy; the analyses and the report after it
 first import scipy.optimize, matplotlib, Jinja2 and the analysis and report
-modules: 0.35-0.5 s (measured 2026-12-21 on the 2-core development machine,
+modules: 0.34-0.38 s for a calibration (measured 2026-12-21 on the 2-core development machine,
 docs/simulation.md#speed). A helper forked before the run imports them on
 the other core meanwhile and is handed the run's outcome when it ends, so
 the analyses start at once.
