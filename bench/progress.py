@@ -189,6 +189,7 @@ class Phases:
     context manager, or call ``close()``."""
 
     COUNTED = "{percentage:3.0f}%|{bar:20}| {n_fmt}/{total_fmt} {unit}  elapsed {wall}  ETA {remaining}  {desc}"
+    COUNTED_RATE = "{percentage:3.0f}%|{bar:20}| {n_fmt}/{total_fmt} {unit}  {rate_fmt}  elapsed {wall}  ETA {remaining}  {desc}"
     UNCOUNTED = "elapsed {wall}  {desc}"
 
     def __init__(self, stream=None, enabled: bool = True):
@@ -238,12 +239,13 @@ class Phases:
         if self.line is not None:
             self._set(lambda line: line.set_description_str(label, refresh=False))
 
-    def count(self, total: int, unit: str) -> None:
-        """Count ``total`` ``unit`` from here (a new count: its own ETA)."""
+    def count(self, total: int, unit: str, rate: bool = False) -> None:
+        """Count ``total`` ``unit`` from here (a new count: its own ETA);
+        ``rate``: the line shows the units done per second too."""
         self.total, self.unit, self.done, self._logged = int(total), unit, 0, None
         if self.line is not None:
             def start(line: _Line) -> None:
-                line.bar_format, line.unit = self.COUNTED, unit
+                line.bar_format, line.unit = self.COUNTED_RATE if rate else self.COUNTED, unit
                 line.unit_scale = self.total >= 10_000  # 1.65M/7.21M samples; 17/90 steps
                 line.reset(total=self.total)  # draws it at once: a count starts a few times per command at most
             self._set(start)

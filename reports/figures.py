@@ -28,11 +28,12 @@ def draw(jobs: list[tuple]) -> list[bytes]:
     copy of this process while this one draws the first (matplotlib is
     single-threaded; a fork starts with it imported and costs milliseconds).
     0.6 s of a static run's 1.3 s of figures (measured 2026-12-21,
-    docs/simulation.md#speed). Where fork is not safe (not Linux) or a
-    single job is asked, all are drawn here."""
+    docs/simulation.md#speed). Where fork is not safe (not Linux), this
+    process may not have children (a daemon) or a single job is asked, all
+    are drawn here."""
     here = lambda part: [function(*args) for function, *args in part]  # noqa: E731
-    if len(jobs) < 2 or not sys.platform.startswith("linux"):
-        return here(jobs)
+    if len(jobs) < 2 or not sys.platform.startswith("linux") or multiprocessing.current_process().daemon:
+        return here(jobs)  # a daemonic process (a Dask worker's) may not have children
     half = (len(jobs) + 1) // 2
     try:
         with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork")) as pool:
@@ -179,3 +180,46 @@ def kalman(tables: dict, triad: str) -> bytes:
         ax.legend(fontsize=7, **OUTSIDE)
     axes[-1].set_xlabel("time in the record (s)")
     return _png(fig, f"{name}: Kalman estimate of the Gauss-Markov bias instability")
+
+
+def control_chart(measurement: dict) -> bytes:
+    """Individuals and moving-range charts of one measurement of an SPC study
+    (bench/spc.py's document), a row per group (station or position): the
+    values in run order, centre and 3-sigma limits from the baseline, the
+    specification limits, and the points a run rule flags in red."""
+    groups = [(key, g) for key, g in measurement["groups"].items() if g["chart"] is not None]
+    fig = Figure(figsize=(11, 2.6 * max(len(groups), 1)))
+    axes = np.atleast_2d(fig.subplots(max(len(groups), 1), 2, squeeze=False, gridspec_kw={"width_ratios": (3, 1)}))
+    unit = measurement["unit"]
+    for (key, g), (ax, ax_mr) in zip(groups, axes):
+        c = g["chart"]
+        x = np.array([p["value"] for p in g["points"]])
+        idx = np.arange(len(x))
+        flagged = np.array(sorted({i for found in c["signals"].values() for i in found}), dtype=int)
+        ax.plot(idx, x, "-o", ms=3, lw=0.8, color="tab:blue")
+        if len(flagged):
+            ax.plot(flagged, x[flagged], "o", ms=5, color="tab:red")
+        for level, style in ((c["centre"], "-"), (c["lower"], "--"), (c["upper"], "--")):
+            ax.axhline(level, color="0.3", lw=0.9, ls=style)
+        for spec in (measurement["low"], measurement["high"]):
+            if spec is not None:
+                ax.axhline(spec, color="tab:red", lw=1.0, ls=":")
+        if c["baseline"] < len(x):
+            ax.axvline(c["baseline"] - 0.5, color="0.6", lw=0.8)
+        ax.set_ylabel(f"{key}\n({unit})")
+        ax.grid(True, alpha=0.3)
+        mr = np.abs(np.diff(x))
+        ax_mr.plot(idx[1:], mr, "-o", ms=2.5, lw=0.7, color="tab:green")
+        ax_mr.axhline(c["mr_centre"], color="0.3", lw=0.9)
+        ax_mr.axhline(c["mr_upper"], color="0.3", lw=0.9, ls="--")
+        ax_mr.set_ylabel(f"moving range ({unit})")
+        ax_mr.grid(True, alpha=0.3)
+    # no legend over the data: the caption says what is what
+    axes[-1][0].set_xlabel("unit, in run order (red: flagged by a run rule; dashed: 3-sigma limits; dotted red: "
+                           "specification limits)")
+    axes[-1][1].set_xlabel("unit")
+    fig.subplots_adjust(left=0.09, right=0.97, bottom=0.5 / fig.get_size_inches()[1] + 0.05, top=0.9, wspace=0.25)
+    buf = io.BytesIO()
+    fig.suptitle(f"{measurement['name']}: individuals and moving-range charts")
+    fig.savefig(buf, format="png", dpi=100)
+    return buf.getvalue()

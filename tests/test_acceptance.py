@@ -209,9 +209,9 @@ def test_c_header_compiles_and_holds_the_calibration(calibrated_run, tmp_path):
 
 
 def test_report_renders_in_a_headless_browser(write, tmp_path):
-    browser = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
-    if browser is None:
-        pytest.skip("no Chromium could be installed on this machine (.ci/run installs Debian's chromium); the report was not rendered")
+    from tests.browser import chromium, open_page
+
+    chromium()
     station = write("s.yaml", BUILTIN_STATION.replace("sample_rate: 1000 Hz", "sample_rate: 100 Hz"))
     proc = write("both.yaml", f"procedure: both\nanalyses: [calibration, noise]\nsteps:\n  - include: {PROCEDURES / 'calibration.yaml'}\n"
                               "  - position: {attitude: {up: +z}, record: 20 min, tags: [noise]}\n")
@@ -220,15 +220,6 @@ def test_report_renders_in_a_headless_browser(write, tmp_path):
     assert r.returncode == 0, r.stderr
     (path,) = out.glob("*.h5")
     html = path.with_suffix("") / "report.html"
-    dom = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                          "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                          f"--user-data-dir={tmp_path / 'profile'}", "--virtual-time-budget=5000", "--dump-dom", html.as_uri()],
-                         capture_output=True, text=True, timeout=120).stdout
-    import re
-
-    head = re.search(r"<html[^>]*>", dom).group(0)
-    images = int(re.search(r'data-images="(\d+)"', head).group(1))
-    loaded = int(re.search(r'data-images-loaded="(\d+)"', head).group(1))
-    errors = json.loads(re.search(r'data-errors="([^"]*)"', head).group(1).replace("&quot;", '"'))
+    dom, images, loaded, errors = open_page(html, tmp_path / "profile")
     assert images == 6 and loaded == images and errors == []
     assert "Allan deviation" in html.read_text() and "Pass/fail" in dom

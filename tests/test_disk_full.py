@@ -75,7 +75,7 @@ def assert_stopped_cleanly(run: Path) -> int:
     assert [c.status for c in checks[len(complete):]] == ["incomplete"], checks
     with h5py.File(run) as f:
         assert f.attrs["table_stopped"] and f.attrs["steps_completed"] == len(complete)
-    assert sorted(p.name for p in run.parent.iterdir()) == [run.name]  # no reserve or partial file left
+    assert sorted(p.name for p in run.parent.iterdir() if p.name != "bench.sqlite") == [run.name]  # no reserve or partial file left
     return len(complete)
 
 

@@ -1,0 +1,71 @@
+"""Bring the results database up to date with run files on disk.
+
+``bench db sync RUNS`` and the end of every ``bench run`` (replay, import,
+report) come through :func:`index_paths`: each run is read, then written in
+its own transaction; one that cannot be read or written is reported with
+its reason and the others go on. Idempotent: a second sync of unchanged
+files changes no row.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from bench.db.engine import Target, database_error, open_database
+from bench.db.index import read_entry, write_entry
+from bench.db.schema import runs
+from common.errors import BenchError
+
+
+@dataclass(frozen=True)
+class SyncReport:
+    indexed: tuple[str, ...]  # run ids written
+    problems: tuple[str, ...]  # "PATH: why", one per run not indexed or part of a run left out
+
+
+def run_files(folder: str | Path) -> list[Path]:
+    """The run files in ``folder`` and below (``RUN.h5``; not ``RUN/analysis.h5``,
+    the hidden file of a run being created, nor a link: a re-analysis' view
+    of a run, whose rows are the re-analysis'), in name order: by time."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise BenchError(f"{folder}: not a folder of runs")
+    return sorted((p for p in folder.rglob("*.h5")
+                   if not p.name.startswith(".") and p.name != "analysis.h5" and not p.is_symlink()),
+                  key=lambda p: (p.name, str(p)))
+
+
+def index_paths(target: Target, paths, engine=None) -> SyncReport:
+    """Index each run file of ``paths`` into ``target`` (an Engine may be
+    given already open). Raises :class:`DatabaseError` only when the
+    database itself cannot be opened; everything else is in the report."""
+    from sqlalchemy import select
+    from sqlalchemy.exc import SQLAlchemyError
+
+    engine = engine or open_database(target)
+    indexed, problems = [], []
+    try:
+        for path in paths:
+            path = Path(os.path.abspath(path))  # a link stays one: read_entry refuses a re-analysis' view
+            try:
+                with engine.connect() as connection:
+                    known = connection.execute(select(runs.c.file_sha256).where(
+                        runs.c.path == str(path), runs.c.status == "complete")).scalar()
+                entry = read_entry(path, known)
+            except (BenchError, OSError, ValueError, KeyError, TypeError, AttributeError) as exc:  # a file, not the database
+                problems.append(f"{path}: not indexed: {exc}")
+                continue
+            except SQLAlchemyError as exc:
+                raise database_error(target, exc) from None
+            try:
+                with engine.begin() as connection:
+                    write_entry(connection, entry)
+            except SQLAlchemyError as exc:
+                raise database_error(target, exc, f"run {entry.run_id} not written: ") from None
+            indexed.append(entry.run_id)
+            problems += [f"{path}: {p}" for p in entry.skipped]
+    finally:
+        engine.dispose()
+    return SyncReport(tuple(indexed), tuple(problems))

@@ -1,0 +1,17 @@
+# Acceptance limits of the simulated production line (tests/benchmarks/simulated_line.py):
+# the quick calibration's parameters of its unit population, with room for about three
+# population sigmas, so that a drifting station shows up as lost yield and its control chart.
+limits: line-example
+model: tactical MEMS (paper Tables I-III)
+decision_rule: {rule: guarded, k: 2}
+parameters:
+  accel.bias: {compare: GELE, low: -600 mg, high: 600 mg}
+  accel.scale_factor: {compare: GELE, low: -8000 ppm, high: 8000 ppm}
+  accel.misalignment: {compare: GELE, low: -6 mrad, high: 6 mrad}
+  accel.residual: {compare: LE, high: 3 mg}
+  gyro.bias: {compare: GELE, low: -3 deg/s, high: 3 deg/s}
+  gyro.scale_factor: {compare: GELE, low: -16000 ppm, high: 16000 ppm}
+  gyro.scale_factor_sigma: {compare: LE, high: 40 ppm}
+  gyro.misalignment: {compare: GELE, low: -6 mrad, high: 6 mrad}
+  gyro.g_sensitivity: {compare: GELE, low: -0.1 deg/s/g, high: 0.1 deg/s/g}
+  gyro.residual: {compare: LE, high: 0.05 deg/s}
