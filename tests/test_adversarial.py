@@ -711,7 +711,8 @@ def _calibration_inside(c: Ctx, _) -> None:
     """The calibration lies in the run's own folder under the serial's safe name; nothing is where the raw serial points."""
     folder = c.t / "run"
     assert not (folder / "SIM-0001" / "../../../escaped").resolve().exists() and not (folder / "../../../escaped").resolve().exists()
-    assert all(p == c.t / "run.h5" or folder in p.parents or p == folder for p in c.t.rglob("*"))
+    # besides the run and its folder only the results database beside the runs (docs/production-data.md)
+    assert all(p in (c.t / "run.h5", c.t / "bench.sqlite") or folder in p.parents or p == folder for p in c.t.rglob("*"))
     (doc,) = list(folder.glob("*/calibration.json"))
     assert doc.parent.parent == folder and doc.parent.name.startswith("escaped-")
     assert json.loads(doc.read_text())["dut"] == "../../../escaped"
