@@ -199,10 +199,10 @@ def reanalyze(paths, folder: str | Path, reanalysis: str, limits_path: str | Non
         if missing:  # a re-analysis' rows stand beside the run's own: those must be there first
             progress.phase(f"indexing {len(missing)} run(s) the database does not have yet")
             report = index_paths(target, missing)
-            gone = {Path(p.split(": ", 1)[0]) for p in report.problems if ": not indexed: " in p}
             for k, p in list(todo.items()):
-                if Path(p) in gone:
-                    failed.append(Outcome(p, k, None, problem="the run could not be indexed first"))
+                if k not in indexed and k not in report.indexed:
+                    failed.append(Outcome(p, k, None, problem="the run itself could not be indexed first: "
+                                          + "; ".join(report.problems)))
                     del todo[k]
         progress.phase(f"re-analysing {len(todo)} run(s)" + (f" ({len(skipped)} done before)" if skipped else ""))
         progress.count(len(todo), "runs", rate=True)
