@@ -72,10 +72,11 @@ def capability(values, low: float | None, high: float | None, confidence: float 
     x = np.asarray(values, dtype=float)
     x = x[np.isfinite(x)]
     n = len(x)
-    mean = float(x.mean()) if n else math.nan
-    std = float(x.std(ddof=1)) if n > 1 else math.nan
-    if n < MIN_UNITS or not std > 0 or (low is None and high is None):
-        return Capability(n, mean, std, low, high, None, None, None, None, confidence)
+    with np.errstate(over="ignore", invalid="ignore"):  # values near the float range: no spread to speak of, said below
+        mean = float(x.mean()) if n else math.nan
+        std = float(x.std(ddof=1)) if n > 1 else math.nan
+    if n < MIN_UNITS or not _spread(std, x) or (low is None and high is None):
+        return Capability(n, mean, std if math.isfinite(std) else math.nan, low, high, None, None, None, None, confidence)
     alpha = 1.0 - confidence
     cp = cp_interval = None
     if low is not None and high is not None:
@@ -88,6 +89,13 @@ def capability(values, low: float | None, high: float | None, confidence: float 
     cpk = min(sides) / (3.0 * std)
     half = -ndtri(alpha / 2) * math.sqrt(1.0 / (9.0 * n) + cpk**2 / (2.0 * (n - 1)))
     return Capability(n, mean, std, low, high, cp, cp_interval, cpk, (cpk - half, cpk + half), confidence)
+
+
+def _spread(s: float, x: np.ndarray) -> bool:
+    """Whether ``s`` (a standard deviation or mean range of ``x``) is a spread
+    at all: finite and above the rounding of the values themselves (equal
+    values give 1e-17 of them, never 0, once averaged)."""
+    return math.isfinite(s) and s > 1e-10 * float(np.max(np.abs(x)))
 
 
 @dataclass(frozen=True)
@@ -115,15 +123,16 @@ class ControlChart:
 
 def individuals_chart(values, baseline: int | None = None) -> ControlChart | None:
     """The I-MR chart of ``values`` (in time order) with limits from the first
-    ``baseline`` of them (default all); None for fewer than 3 values or a
-    baseline without spread."""
+    ``baseline`` of them (default all, or all when there are fewer); None for
+    fewer than 3 values, a value that is not finite or a baseline without spread."""
     x = np.asarray(values, dtype=float)
     base = len(x) if baseline is None else min(max(int(baseline), 3), len(x))
     if len(x) < 3:
         return None
-    mr = np.abs(np.diff(x))
-    mr_bar = float(mr[: base - 1].mean())
-    if not mr_bar > 0:
+    with np.errstate(over="ignore", invalid="ignore"):
+        mr = np.abs(np.diff(x))
+        mr_bar = float(mr[: base - 1].mean())
+    if not np.isfinite(x).all() or not _spread(mr_bar, x):
         return None
     centre, sigma = float(x[:base].mean()), mr_bar / D2
     signals = {rule: found for rule, found in run_rules(x, centre, sigma).items() if found}

@@ -50,8 +50,8 @@ def add_commands(sub) -> None:
     found.add_argument("--procedure", help="procedure name (its file name without .yaml)")
     found.add_argument("--operator")
     found.add_argument("--serial", help="runs with this DUT")
-    found.add_argument("--outcome", help="the newest record's outcome: pass, fail, conditional, incomplete, aborted, "
-                       "not evaluated; none for runs with no record")
+    found.add_argument("--outcome", choices=("pass", "fail", "conditional", "incomplete", "aborted", "not evaluated", "none"),
+                       help="the newest record's outcome (none: runs with no record)")
     _period_options(found)
     _db_query_options(found)
     found.set_defaults(func=cmd_db_runs)
@@ -109,7 +109,7 @@ def _database(args):
 
 def cmd_db_sync(args) -> int:
     from bench.db.engine import resolve
-    from bench.db.sync import index_paths, run_files
+    from bench.db.sync import index_paths, missing_runs, run_files
 
     target = resolve(args.db, args.folder)
     if target.url is None:
@@ -118,6 +118,10 @@ def cmd_db_sync(args) -> int:
     done = index_paths(target, files)
     for problem in done.problems:
         print(f"warning: {problem}", file=sys.stderr)
+    gone = missing_runs(target, args.folder)
+    if gone:
+        print(f"warning: {len(gone)} run(s) indexed from {args.folder} are no longer there (kept in the database as "
+              f"what was): {', '.join(gone[:5])}{' ...' if len(gone) > 5 else ''}", file=sys.stderr)
     print(f"{len(done.indexed)} of {len(files)} run file(s) in {args.folder} indexed in {target.shown}")
     return EXIT_OK if len(done.indexed) == len(files) else EXIT_ABORTED
 
@@ -175,6 +179,7 @@ def cmd_db_history(args) -> int:
 def cmd_spc(args) -> int:
     from datetime import datetime, timezone
 
+    from bench.db.queries import printable
     from bench.spc import study
     from common.files import create_new, ensure_folder, json_text
     from reports.spc_report import charted, render
@@ -193,6 +198,10 @@ def cmd_spc(args) -> int:
     y = doc["yield"]
     print(f"limits {doc['limits_name']}: {y['units']} unit(s), {doc['records']} record(s); first-pass yield "
           f"{100 * y['first_pass_yield']:.1f} % ({y['first_pass']}), final yield {100 * y['final_yield']:.1f} % ({y['final']})")
+    if doc["limits_changed"]:
+        print(f"warning: the limits of {len(doc['limits_changed'])} measurement(s) changed within the period "
+              f"({', '.join(doc['limits_changed'][:4])}{' ...' if len(doc['limits_changed']) > 4 else ''}): "
+              "capability is against the newest record's", file=sys.stderr)
     rows = []
     for m in doc["measurements"]:
         for key, g in m["groups"].items():
@@ -204,8 +213,8 @@ def cmd_spc(args) -> int:
           "run-rule signals")
     for cpk, name, key, c, flagged, points in rows[:15] if args.measurement == "*" else rows:
         interval = "" if c["cpk_interval"] is None else f"[{c['cpk_interval'][0]:.2f}, {c['cpk_interval'][1]:.2f}]"
-        first = f"{len(flagged)}, first at {points[flagged[0]]['serial']}" if flagged else "none"
-        print(f"{name:<30} {key:<16} {c['n']:>4} {'-' if c['cpk'] is None else format(c['cpk'], '.2f'):>7} {interval:>17}  {first}")
+        first = f"{len(flagged)}, first at {printable(points[flagged[0]]['serial'])}" if flagged else "none"
+        print(f"{name:<30} {printable(key):<16} {c['n']:>4} {'-' if c['cpk'] is None else format(c['cpk'], '.2f'):>7} {interval:>17}  {first}")
     if args.measurement == "*" and len(rows) > 15:
         print(f"... {len(rows) - 15} more in the page (the 15 lowest Cpk above)")
     charts = charted(doc) if args.measurement == "*" else doc["measurements"][:24]
@@ -232,8 +241,8 @@ def cmd_reanalyze(args) -> int:
         raise BenchError(f"--scheduler {args.scheduler!r}: expected a Dask scheduler address, tcp://HOST:PORT")
     reanalysis = args.id or datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ") + f"-v{__version__}"
     check_label(reanalysis, "--id")
-    if "/" in reanalysis or reanalysis.startswith("."):
-        raise BenchError(f"--id {reanalysis!r}: a name, not a path")
+    if "/" in reanalysis or reanalysis.startswith(".") or len(reanalysis) > 64:
+        raise BenchError(f"--id {reanalysis[:80]!r}: expected a name of at most 64 characters, not a path")
     if args.limits:
         _load_limits(args.limits)  # refused here, before any work, if it is not a limits file
     paths = []

@@ -28,7 +28,7 @@ import signal
 import sys
 from typing import Callable
 
-from common.process import exit_now
+from common.process import die_with_parent, exit_now
 
 SIGNALLED = 3  # the exit code when the helper was killed by a signal: the CLI's internal-error code
 INTERRUPTED = 130  # Ctrl-C, as a shell counts it
@@ -92,18 +92,8 @@ class PostRun:
             self._process = None
 
 
-def _die_with(parent: int) -> None:
-    """Have the kernel kill this process when ``parent`` ends (prctl PR_SET_PDEATHSIG)."""
-    import ctypes
-
-    PR_SET_PDEATHSIG = 1
-    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
-    if os.getppid() != parent:  # it ended before that was set
-        os._exit(0)
-
-
 def _helper(parent: int, receive, send, work: Callable[[object], int], modules: tuple[str, ...]) -> None:
-    _die_with(parent)
+    die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     send.close()  # this end is the parent's: with it closed here too, a parent gone reads as the end
     for name in modules:

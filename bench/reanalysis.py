@@ -33,7 +33,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from bench.db.index import Entry, read_entry
+from bench.db.index import Entry, checked_run_id, read_entry
 from bench.records import list_records
 from bench.runstore import open_run, read_sources, run_folder
 from common.errors import BenchError
@@ -64,8 +64,10 @@ def _read_bytes() -> int:
 
 
 def run_id_of(path: str | Path) -> str:
+    """The run id of the run file at ``path`` (checked: the view is named by it)."""
     with open_run(path) as f:
-        return str(f.attrs["run_id"].decode() if isinstance(f.attrs["run_id"], bytes) else f.attrs["run_id"])
+        value = f.attrs["run_id"]
+    return checked_run_id(value.decode() if isinstance(value, bytes) else value, path)
 
 
 def _declared(path: Path) -> tuple[str, ...]:
@@ -156,80 +158,111 @@ def reanalyze(paths, folder: str | Path, reanalysis: str, limits_path: str | Non
     scheduler's address; else a local cluster of ``workers`` processes, or,
     with ``workers`` 0, this process alone (no Dask). ``progress``: a
     :class:`bench.progress.Phases`."""
-    from sqlalchemy import select
-
-    from bench import __version__
-    from bench.db.engine import database_error, open_database
-    from bench.db.index import dialect_insert, write_entry
-    from bench.db.schema import reanalyses, records, runs
-    from bench.db.sync import index_paths
-    from bench.progress import Phases
-    from common.clock import utc_now
     from sqlalchemy.exc import SQLAlchemyError
+
+    from bench.db.engine import database_error, open_database
+    from bench.progress import Phases
 
     progress = progress or Phases.silent()
     t0 = time.perf_counter()
     folder = Path(folder).resolve()
     limits = str(Path(limits_path).resolve()) if limits_path else None
+    lock = _claim(folder / reanalysis)
     engine = open_database(target)
     failed: list[Outcome] = []
     try:
-        with engine.begin() as c:
-            c.execute(dialect_insert(c, reanalyses).on_conflict_do_nothing(),
-                      [{"reanalysis": reanalysis, "created_utc": utc_now(), "software_version": __version__,
-                        "limits": limits or AS_RECORDED, "folder": str(folder / reanalysis)}])
-            known = c.execute(select(reanalyses.c.limits, reanalyses.c.folder)
-                              .where(reanalyses.c.reanalysis == reanalysis)).one()
-        if known.limits != (limits or AS_RECORDED) or known.folder != str(folder / reanalysis):
-            raise BenchError(f"re-analysis {reanalysis!r} exists with limits {known.limits} in {known.folder}: "
-                             "give the same to resume it, or another --id")
-        progress.phase("reading the run files")
-        todo: dict[str, str] = {}
-        for path in paths:
-            try:
-                todo.setdefault(run_id_of(path), str(Path(path).resolve()))
-            except Exception as exc:  # noqa: BLE001 - a file that is not a run is reported, not fatal
-                failed.append(Outcome(str(path), "", None, problem=str(exc)))
-        with engine.connect() as c:
-            done = set(c.execute(select(records.c.run_id).where(records.c.reanalysis == reanalysis)).scalars())
-            indexed = set(c.execute(select(runs.c.run_id)).scalars())
-        skipped = tuple(sorted(set(todo) & done))
-        todo = {k: v for k, v in todo.items() if k not in done}
-        missing = [p for k, p in todo.items() if k not in indexed]
-        if missing:  # a re-analysis' rows stand beside the run's own: those must be there first
-            progress.phase(f"indexing {len(missing)} run(s) the database does not have yet")
-            report = index_paths(target, missing)
-            for k, p in list(todo.items()):
-                if k not in indexed and k not in report.indexed:
-                    failed.append(Outcome(p, k, None, problem="the run itself could not be indexed first: "
-                                          + "; ".join(report.problems)))
-                    del todo[k]
-        progress.phase(f"re-analysing {len(todo)} run(s)" + (f" ({len(skipped)} done before)" if skipped else ""))
-        progress.count(len(todo), "runs", rate=True)
-        written: list[Outcome] = []
-
-        def take(outcome: Outcome) -> None:
-            if outcome.entry is None:
-                failed.append(outcome)
-            else:
-                try:
-                    with engine.begin() as c:
-                        write_entry(c, outcome.entry)
-                except SQLAlchemyError as exc:
-                    raise database_error(target, exc, f"run {outcome.run_id} not written: ") from None
-                written.append(outcome)
-            progress.advance()
-            progress.phase(f"{outcome.run_id or outcome.path}: {outcome.outcome or outcome.problem}")
-
-        args = [(p, str(folder), reanalysis, limits) for p in todo.values()]
-        startup = 0.0
-        if workers == 0 and scheduler is None:
-            for a in args:
-                take(reanalyse_run(*a))
-        elif args:
-            startup = _on_dask(args, scheduler, workers, take)
+        return _reanalyze(engine, paths, folder, reanalysis, limits, target, scheduler, workers, progress, t0, failed)
+    except SQLAlchemyError as exc:
+        raise database_error(target, exc) from None
     finally:
         engine.dispose()
+        os.close(lock)
+
+
+def _claim(folder: Path) -> int:
+    """Hold the re-analysis folder's lock (its descriptor; released when
+    closed or when this process ends): two commands of one re-analysis at once
+    would each make every run's record."""
+    import fcntl
+
+    from common.files import ensure_folder
+
+    ensure_folder(folder)
+    fd = os.open(folder / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise BenchError(f"re-analysis {folder.name!r} is being run by another process ({folder}); "
+                         "run it again with the same --id once that one has ended: it goes on where it stopped") from None
+    return fd
+
+
+def _reanalyze(engine, paths, folder, reanalysis, limits, target, scheduler, workers, progress, t0, failed) -> Summary:
+    from sqlalchemy import select
+
+    from bench import __version__
+    from bench.db.engine import database_error
+    from bench.db.index import dialect_insert, write_entry
+    from bench.db.schema import reanalyses, records, runs
+    from bench.db.sync import index_paths
+    from common.clock import utc_now
+    from sqlalchemy.exc import SQLAlchemyError
+
+    with engine.begin() as c:
+        c.execute(dialect_insert(c, reanalyses).on_conflict_do_nothing(),
+                  [{"reanalysis": reanalysis, "created_utc": utc_now(), "software_version": __version__,
+                    "limits": limits or AS_RECORDED, "folder": str(folder / reanalysis)}])
+        known = c.execute(select(reanalyses.c.limits, reanalyses.c.folder)
+                          .where(reanalyses.c.reanalysis == reanalysis)).one()
+    if known.limits != (limits or AS_RECORDED) or known.folder != str(folder / reanalysis):
+        raise BenchError(f"re-analysis {reanalysis!r} exists with limits {known.limits} in {known.folder}: "
+                         "give the same to resume it, or another --id")
+    progress.phase("reading the run files")
+    todo: dict[str, str] = {}
+    for path in paths:
+        try:
+            todo.setdefault(run_id_of(path), str(Path(path).resolve()))
+        except Exception as exc:  # noqa: BLE001 - a file that is not a run is reported, not fatal
+            failed.append(Outcome(str(path), "", None, problem=str(exc)))
+    with engine.connect() as c:
+        done = set(c.execute(select(records.c.run_id).where(records.c.reanalysis == reanalysis)).scalars())
+        indexed = set(c.execute(select(runs.c.run_id)).scalars())
+    skipped = tuple(sorted(set(todo) & done))
+    todo = {k: v for k, v in todo.items() if k not in done}
+    missing = [p for k, p in todo.items() if k not in indexed]
+    if missing:  # a re-analysis' rows stand beside the run's own: those must be there first
+        progress.phase(f"indexing {len(missing)} run(s) the database does not have yet")
+        report = index_paths(target, missing)
+        for k, p in list(todo.items()):
+            if k not in indexed and k not in report.indexed:
+                failed.append(Outcome(p, k, None, problem="the run itself could not be indexed first: "
+                                      + "; ".join(report.problems)))
+                del todo[k]
+    progress.phase(f"re-analysing {len(todo)} run(s)" + (f" ({len(skipped)} done before)" if skipped else ""))
+    progress.count(len(todo), "runs", rate=True)
+    written: list[Outcome] = []
+
+    def take(outcome: Outcome) -> None:
+        if outcome.entry is None:
+            failed.append(outcome)
+        else:
+            try:
+                with engine.begin() as c:
+                    write_entry(c, outcome.entry)
+            except SQLAlchemyError as exc:
+                raise database_error(target, exc, f"run {outcome.run_id} not written: ") from None
+            written.append(outcome)
+        progress.advance()
+        progress.phase(f"{outcome.run_id or outcome.path}: {outcome.outcome or outcome.problem}")
+
+    args = [(p, str(folder), reanalysis, limits) for p in todo.values()]
+    startup = 0.0
+    if workers == 0 and scheduler is None:
+        for a in args:
+            take(reanalyse_run(*a))
+    elif args:
+        startup = _on_dask(args, scheduler, workers, take)
     return Summary(reanalysis, folder / reanalysis, tuple(written), skipped, tuple(failed), time.perf_counter() - t0,
                    startup)
 

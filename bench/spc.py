@@ -41,7 +41,9 @@ def study(connection, limits_name: str | None = None, pattern: str = "*", by: st
           since: str | None = None, until: str | None = None, procedure: str | None = None,
           baseline: int | None = None, confidence: float = 0.95, reanalysis: str | None = None) -> dict:
     """The SPC study document (see the module docstring). ``limits_name``
-    default: the limits most records of the period use. ``pattern``: a glob
+    default: the limits most records of the period use; where its values
+    changed within the period the newest record's judge (``limits_changed``
+    names those measurements), a changed unit is refused. ``pattern``: a glob
     over measurement names; measurements without limits are left out.
     ``reanalysis``: study that re-analysis' records instead of the runs' own."""
     from sqlalchemy import func, select
@@ -96,9 +98,19 @@ def study(connection, limits_name: str | None = None, pattern: str = "*", by: st
         if v.record_id not in chosen or not fnmatchcase(v.name, pattern) or (v.low is None and v.high is None):
             continue
         values[v.name].append(v)
-        limits[v.name] = (v.unit, _finite(v.low), _finite(v.high))
     order = {r.record_id: i for i, r in enumerate(sorted(current.values(), key=lambda r: (r.started_utc, r.run_id, r.imu)))}
     info = {(r.record_id, r.imu): r for r in current.values()}
+    changed = []
+    for name, vs in values.items():
+        # one limits name may have been more than one file over time: one unit it must keep; the newest limits judge
+        recorded_in = sorted({v.unit for v in vs})
+        if len(recorded_in) > 1:
+            raise BenchError(f"{name} is recorded in {' and '.join(recorded_in)} under limits {limits_name!r} in this period "
+                             "(the limits file changed its unit): study one at a time with --since/--until")
+        newest = max(vs, key=lambda v: order[v.record_id])
+        limits[name] = (newest.unit, _finite(newest.low), _finite(newest.high))
+        if len({(_finite(v.low), _finite(v.high)) for v in vs}) > 1:
+            changed.append(name)
 
     out_measurements = []
     for name in sorted(values):
@@ -129,7 +141,7 @@ def study(connection, limits_name: str | None = None, pattern: str = "*", by: st
             "rules": {str(k): v for k, v in RULES.items()},
             "yield": {"units": units, "first_pass": first_pass, "final": final,
                       "first_pass_yield": first_pass / units if units else None, "final_yield": final / units if units else None},
-            "records": len(chosen), "measurements": out_measurements}
+            "records": len(chosen), "limits_changed": changed, "measurements": out_measurements}
 
 
 def _capability(c) -> dict:

@@ -1,4 +1,4 @@
-"""Ending a process at once."""
+"""Ending a process: at once, and with its parent."""
 
 from __future__ import annotations
 
@@ -19,3 +19,20 @@ def exit_now(code: int) -> None:
         except (OSError, ValueError):
             pass
     os._exit(code)
+
+
+def die_with_parent(parent: int) -> None:
+    """Have the kernel kill this process when process ``parent`` ends (Linux's
+    prctl PR_SET_PDEATHSIG; nothing elsewhere), as one process would have died:
+    a helper forked by a command killed with kill -9 must not live on."""
+    import ctypes
+    import signal
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent:  # it ended before that was set
+        os._exit(0)
+

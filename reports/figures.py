@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import multiprocessing
+import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -12,6 +13,7 @@ import numpy as np
 from matplotlib.figure import Figure  # not pyplot: no backend, no global figure list, 0.2 s less to import
 
 from common import units as u
+from common.process import die_with_parent
 
 _D, _G0 = u.DEGREE, u.STANDARD_GRAVITY
 _COLORS = ("tab:red", "tab:green", "tab:blue")
@@ -36,7 +38,9 @@ def draw(jobs: list[tuple]) -> list[bytes]:
         return here(jobs)  # a daemonic process (a Dask worker's) may not have children
     half = (len(jobs) + 1) // 2
     try:
-        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork")) as pool:
+        # the drawing process dies with this one (kill -9 included) rather than wait for work forever
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"), initializer=die_with_parent,
+                                 initargs=(os.getpid(),)) as pool:
             later = [pool.submit(*job) for job in jobs[half:]]
             return here(jobs[:half]) + [f.result() for f in later]
     except (OSError, BrokenProcessPool):  # no second process to be had (a process limit, no memory): all here

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import uuid
@@ -284,3 +285,45 @@ def test_a_database_of_the_first_schema_upgrades_in_place_keeping_every_row(db_u
         assert c.execute(sa.text("SELECT count(*) FROM records WHERE reanalysis IS NULL")).scalar() == 2
         assert c.execute(sa.text("SELECT version_num FROM alembic_version")).scalar() == schema.REVISION == "0002"
     engine.dispose()
+
+
+def test_hostile_files_and_settings_are_refused_by_name_and_never_leak_a_password(tmp_path, runs_folder, capsys):
+    import h5py
+
+    url = f"sqlite:///{tmp_path / 'r.sqlite'}"
+    for bad in ("postgresql+psycopg://bob:s3cr3tPW@127.0.0.1:notaport/db", "mysql://bob:s3cr3tPW@127.0.0.1/db",
+                "sqlite://bob:s3cr3tPW@/x.sqlite"):
+        assert main(["db", "runs", "--db", bad]) == 2
+        err = capsys.readouterr().err
+        assert "s3cr3tPW" not in err and "bob:***" in err, err
+    folder = tmp_path / "runs"
+    shutil.copytree(runs_folder, folder, ignore=shutil.ignore_patterns("bench.sqlite"))
+    first, second = run_files(folder)
+    # a run id that is a path, a record of another run in this run's folder, and a copy of a run elsewhere
+    evil = folder / "evil.h5"
+    shutil.copy(first, evil)
+    with h5py.File(evil, "a") as f:
+        f.attrs["run_id"] = "../../evil"
+    stray = sorted(second.with_suffix("").glob("records/*.json"))[0]
+    shutil.copy(stray, first.with_suffix("") / "records" / "20991231T000000.000000Z-stray0.json")
+    (folder / "copy").mkdir()
+    shutil.copy(second, folder / "copy" / second.name)
+    report = index_paths(Target(url, "test"), run_files(folder))
+    assert len(report.indexed) == 2
+    text = "\n".join(report.problems)
+    assert "its run_id '../../evil' is not a run id" in text
+    assert "20991231T000000.000000Z-stray0.json: it is a record of run" in text
+    assert f"copy/{second.name}: not indexed: run" in text and "which is still there (a copy?)" in text
+    rows = dump(url)
+    assert len(rows["runs"]) == 2 and len(rows["records"]) == 3  # the stray record left out, the run's own kept
+    assert all("copy" not in r[1] for r in rows["runs"])
+
+
+def test_dates_at_the_end_of_the_calendar_and_control_characters_in_names(tmp_path, runs_folder, capsys):
+    from bench.db.queries import Table
+
+    url = f"sqlite:///{tmp_path / 'r.sqlite'}"
+    index_paths(Target(url, "test"), run_files(runs_folder))
+    assert main(["db", "runs", "--db", url, "--until", "9999-12-31", "--csv", "-"]) == 0
+    assert len(capsys.readouterr().out.splitlines()) == 3
+    assert Table(("station",), (("line\x1b[2J\x07",),)).text().splitlines()[1] == "line\\x1b[2J\\x07"

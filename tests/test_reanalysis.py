@@ -47,13 +47,13 @@ def signed_runs(tmp_path_factory):
 
 @pytest.fixture
 def runs(signed_runs, tmp_path):
-    """A copy of the signed runs, database included, for one test to change."""
+    """A copy of the signed runs, with a database of its own, for one test to change."""
     copy = tmp_path / "runs"
-    shutil.copytree(signed_runs, copy)
+    shutil.copytree(signed_runs, copy, ignore=shutil.ignore_patterns("bench.sqlite"))
     from bench.db.sync import index_paths
     from bench.db.engine import Target
 
-    index_paths(Target(f"sqlite:///{copy / 'bench.sqlite'}", "test"), run_files(copy))  # the paths of the copy
+    assert index_paths(Target(f"sqlite:///{copy / 'bench.sqlite'}", "test"), run_files(copy)).problems == ()
     return copy
 
 
@@ -179,3 +179,16 @@ def test_a_sync_or_report_of_the_views_never_passes_them_for_the_runs_own(runs, 
     assert "a link to" in capsys.readouterr().err
     assert rows(runs, "SELECT run_id, path FROM runs ORDER BY run_id") == before
     assert rows(runs, "SELECT count(*) FROM records WHERE reanalysis IS NULL") == [(2,)]
+
+
+def test_one_reanalysis_at_a_time(tmp_path):
+    from bench.reanalysis import _claim
+    from common.errors import BenchError
+
+    held = _claim(tmp_path / "same")
+    try:
+        with pytest.raises(BenchError, match="'same' is being run by another process"):
+            _claim(tmp_path / "same")
+    finally:
+        os.close(held)
+    os.close(_claim(tmp_path / "same"))  # free again once the first has ended

@@ -36,6 +36,9 @@ def test_capability_is_the_textbook_number_and_refuses_what_it_cannot_estimate()
     assert one_sided.cp is None and one_sided.cpk == pytest.approx((10.9 - 10.0) / (3 * s))
     assert capability(x[:9], 9.4, 10.9).cpk is None  # too few units
     assert capability(np.full(20, 10.0), 9.4, 10.9).cpk is None  # no spread: no index, never infinity
+    assert capability(np.full(12, 0.1), -1.0, 1.0).cpk is None  # its "std" is 1.4e-17, the mean's rounding
+    assert capability(np.r_[np.full(10, 0.1), 1e308], -1.0, 1.0).cpk is None  # an overflowing spread is none either
+    assert individuals_chart(np.full(12, 0.1)) is None
     assert capability(x, None, None).cpk is None
     assert capability(np.r_[x, np.nan], 9.4, 10.9).n == 10  # a missing value is not a unit
 

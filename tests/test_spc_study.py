@@ -130,3 +130,13 @@ def test_bench_spc_refuses_what_it_cannot_study(line_db, tmp_path, capsys):
     with sa.create_engine(empty).connect() as c:
         assert c.execute(sa.text("SELECT count(*) FROM records")).scalar() == 0
     assert main(["spc", "--db", empty, "--out", str(tmp_path)]) == 2
+
+
+def test_a_measurement_recorded_in_two_units_is_refused(line_db):
+    url, _ = line_db
+    engine = open_database(Target(url, "test"))
+    with engine.begin() as c:
+        c.execute(sa.text("UPDATE measurements SET unit = 'deg/h' WHERE record_id = 'rec-005'"))
+    with engine.connect() as c, pytest.raises(Exception, match="recorded in deg/h and ppm under limits 'line'"):
+        study(c)
+    engine.dispose()

@@ -71,8 +71,17 @@ class Target:
             return OFF
         try:
             return make_url(self.url).render_as_string(hide_password=True)
-        except ArgumentError:  # not a URL at all: shown as given, it holds no password SQLAlchemy could find
-            return self.url
+        except (ArgumentError, ValueError):  # SQLAlchemy cannot read it: the password hidden by hand
+            password = _password(self.url)
+            return self.url.replace(password, "***") if password else self.url
+
+
+def _password(url: str) -> str:
+    """The password of ``scheme://user:password@host...`` as written ('' if none), found without parsing the rest."""
+    _, _, rest = url.partition("://")
+    credentials, at, _ = rest.rpartition("@")
+    user, colon, password = credentials.partition(":")
+    return password if at and colon else ""
 
 
 def _config_file() -> Path:
@@ -118,7 +127,13 @@ def _engine(url: str):
             return engine
         return create_engine(url, poolclass=NullPool, connect_args={"connect_timeout": CONNECT_TIMEOUT_S})
     except (ArgumentError, ImportError, ValueError) as exc:
-        raise DatabaseError(f"database URL {url!r}: {exc}") from None
+        shown = Target(url, "").shown
+        # the driver's text may quote the URL, password and all: put the masked one in its place
+        detail = str(exc).replace(url, shown)
+        password = _password(url)
+        if password:
+            detail = detail.replace(password, "***")
+        raise DatabaseError(f"database URL {shown!r}: {detail}") from None
 
 
 def alembic_config(connection):

@@ -16,6 +16,7 @@ import hashlib
 import json
 import math
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,6 +44,20 @@ def _number(x) -> float | None:
     return None if x is None or not math.isfinite(float(x)) else float(x)
 
 
+_RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+
+
+def checked_run_id(value, path) -> str:
+    """The run id a file holds, refused (ValueError naming the file) unless it
+    is a plain name of at most 64 letters, digits, '.', '_' and '-' (the run
+    store's are ``20261222T031055Z-e225f386``): a re-analysis makes files by it."""
+    run_id = str(value)
+    if not _RUN_ID.fullmatch(run_id) or ".." in run_id:
+        raise ValueError(f"{path}: its run_id {run_id[:80]!r} is not a run id (letters, digits, '.', '_', '-'; "
+                         "at most 64)")
+    return run_id
+
+
 def analysis_id(run_id: str, name: str, imu: str, analysed_utc: str) -> str:
     return hashlib.sha256(f"{run_id}\n{name}\n{imu}\n{analysed_utc}".encode()).hexdigest()
 
@@ -63,27 +78,45 @@ def read_entry(path: str | Path, known_sha256: str | None = None, reanalysis: st
         raise ValueError(f"{path}: the run is still being written; it is indexed when it ends")
     info = read_run_info(path)
     a = info.attrs
-    run_id = str(a["run_id"])
+    run_id = checked_run_id(a["run_id"], path)
     serials = json.loads(a.get("dut_serials") or "{}")
     finished = a["status"] in _FINISHED
     rows: dict[str, list[dict]] = {name: [] for name in ("runs", "run_duts", "steps", "analyses", "parameters", "records",
                                                          "record_duts", "measurements")}
-    rows["runs"].append({
-        "run_id": run_id, "path": str(path), "status": info.shown_status,
-        "file_sha256": None if not finished or reanalysis else known_sha256 if known_sha256 and a["status"] == "complete"
-        else file_sha256(path),
-        "reason": str(a.get("abort_reason", "")), "stopped_by": str(a.get("stopped_by", "")), "mode": str(a["mode"]),
-        "station_name": str(a["station_name"]), "station_sha256": str(a["station_sha256"]),
-        "procedure_name": str(a["procedure_name"]), "procedure_sha256": str(a["procedure_sha256"]),
-        "operator": str(a.get("operator", "")), "software_version": str(a["software_version"]),
-        "seed": None if a.get("seed") is None else str(a["seed"]), "started_utc": str(a["started_utc"]),
-        "ended_utc": str(a["ended_utc"]) if a.get("ended_utc") else None,
-        "steps_planned": int(a["steps_planned"]), "steps_completed": int(a["steps_completed"]),
-    })
+    sha256 = None if not finished or reanalysis else known_sha256 if known_sha256 and a["status"] == "complete" \
+        else file_sha256(path)
+    rows["runs"].append(_run_row(path, a, info.shown_status, run_id, sha256))
+    problem = too_long("runs", rows["runs"][0])
+    if problem:
+        raise ValueError(f"{path}: {problem}")
     for imu, g in info.imus.items():
         rate = g.get("sample_rate_hz")
         rows["run_duts"].append({"run_id": run_id, "imu": imu, "serial": str(serials.get(imu, g.get("serial", ""))),
                                  "model": str(g.get("model", "")), "sample_rate_hz": _number(rate)})
+    return _more_rows(path, info, run_id, rows, reanalysis)
+
+
+def _run_row(path: Path, a: dict, status: str, run_id: str, sha256: str | None) -> dict:
+    """The run's row from its root attributes; one that is missing or of the wrong kind named (ValueError)."""
+    try:
+        return {
+            "run_id": run_id, "path": str(path), "status": status, "file_sha256": sha256,
+            "reason": str(a.get("abort_reason", "")), "stopped_by": str(a.get("stopped_by", "")), "mode": str(a["mode"]),
+            "station_name": str(a["station_name"]), "station_sha256": str(a["station_sha256"]),
+            "procedure_name": str(a["procedure_name"]), "procedure_sha256": str(a["procedure_sha256"]),
+            "operator": str(a.get("operator", "")), "software_version": str(a["software_version"]),
+            "seed": None if a.get("seed") is None else str(a["seed"]), "started_utc": str(a["started_utc"]),
+            "ended_utc": str(a["ended_utc"]) if a.get("ended_utc") else None,
+            "steps_planned": int(a["steps_planned"]), "steps_completed": int(a["steps_completed"]),
+        }
+    except KeyError as exc:
+        raise ValueError(f"{path}: the run file has no root attribute {exc}") from None
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: a root attribute is not what a run file holds ({exc})") from None
+
+
+def _more_rows(path: Path, info, run_id: str, rows: dict[str, list[dict]], reanalysis: str | None) -> Entry:
+    """The steps', analyses' and records' rows of the run (``rows`` holds its own and its DUTs')."""
     for st in info.steps:
         rows["steps"].append({"run_id": run_id, "step_index": st.index, "kind": st.kind, "name": st.name, "status": st.status,
                               "t_start_s": st.t_start, "t_end_s": st.t_end, "record_start_s": st.record_start,
@@ -105,11 +138,26 @@ def read_entry(path: str | Path, known_sha256: str | None = None, reanalysis: st
             rows["parameters"] += [{"analysis_id": key, "name": m, "value": _number(v), "sigma": _number(sg), "note": note}
                                    for m, (v, sg, note) in values.items()]
     for stored in list_records(path):
-        problem = stored.problem or _record_problem(stored.path)
+        # one record that cannot be indexed is left out, named; the run and its other records are not
+        found = {"records": [], "record_duts": [], "measurements": []}
+        try:
+            problem = stored.problem or _record_problem(stored.path)
+            if not problem:
+                doc = json.loads(stored.path.read_text(encoding="utf-8"))
+                if doc.get("run_id") != run_id:
+                    problem = f"it is a record of run {str(doc.get('run_id'))[:80]!r}, not of this run ({run_id})"
+                else:
+                    _record_rows(doc, stored.path, found)
+                    problem = next((p for name, rs in found.items() for r in rs if (p := too_long(name, r))), "")
+        except KeyError as exc:
+            problem = f"not a record this version can index: it has no field {exc}"
+        except (ValueError, TypeError, AttributeError) as exc:
+            problem = f"not a record this version can index ({type(exc).__name__}: {exc})"
         if problem:
-            skipped.append(f"record {stored.path.name}: {problem}")
+            skipped.append(f"record {stored.path.name}: {problem}; not indexed")
             continue
-        _record_rows(json.loads(stored.path.read_text(encoding="utf-8")), stored.path, rows)
+        for name, rs in found.items():
+            rows[name] += rs
     if reanalysis is not None:
         for name in ("runs", "run_duts", "steps"):
             rows[name] = []
@@ -121,10 +169,22 @@ def read_entry(path: str | Path, known_sha256: str | None = None, reanalysis: st
 
 def _record_problem(path: Path) -> str:
     doc = json.loads(path.read_text(encoding="utf-8"))
+    if not isinstance(doc, dict):
+        return "not a record (its JSON is not an object)"
     if "record_sha256" not in doc:
-        return "a version 1 record (unsealed): not indexed"
+        return "a version 1 record (unsealed)"
     if seal_digest(doc) != doc["record_sha256"]:
-        return "its seal does not match its content (altered after it was written): not indexed"
+        return "its seal does not match its content (altered after it was written)"
+    return ""
+
+
+def too_long(table: str, row: dict) -> str:
+    """Why ``row`` does not fit ``table``'s text columns (PostgreSQL refuses what SQLite would keep), or ''."""
+    for column in s.metadata.tables[table].columns:
+        length = getattr(column.type, "length", None)
+        value = row.get(column.name)
+        if length and isinstance(value, str) and len(value) > length:
+            return f"its {column.name} {value[:40]!r}... is longer than the {length} characters the database keeps"
     return ""
 
 

@@ -33,12 +33,19 @@ class Table:
         return buffer.getvalue()
 
     def text(self) -> str:
-        shown = [tuple("-" if v is None else f"{v:.6g}" if isinstance(v, float) else str(v) for v in row)
+        """The table for a terminal: control characters a file may hold (an escape sequence in a station
+        name) shown as ``\\xNN``, never sent to the terminal."""
+        shown = [tuple("-" if v is None else f"{v:.6g}" if isinstance(v, float) else printable(str(v)) for v in row)
                  for row in self.rows]
         widths = [max([len(h)] + [len(r[i]) for r in shown]) for i, h in enumerate(self.header)]
         lines = ["  ".join(h.ljust(w) for h, w in zip(self.header, widths)).rstrip()]
         lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in shown]
         return "\n".join(lines)
+
+
+def printable(text: str) -> str:
+    """``text`` with its control characters as ``\\xNN``: safe to print on a terminal."""
+    return "".join(c if c.isprintable() else f"\\x{ord(c):02x}" for c in text)
 
 
 def day_start(text: str, what: str, next_day: bool = False) -> str:
@@ -49,9 +56,11 @@ def day_start(text: str, what: str, next_day: bool = False) -> str:
 
     try:
         day = date.fromisoformat(text)
+        return f"{day + timedelta(days=1 if next_day else 0)}T00:00:00.000Z"
     except ValueError:
         raise BenchError(f"{what} {text!r}: expected a date YYYY-MM-DD (UTC)") from None
-    return f"{day + timedelta(days=1 if next_day else 0)}T00:00:00.000Z"
+    except OverflowError:  # the day after 9999-12-31: every stored time is before it
+        return "9999-12-31T23:59:59.999Z~"
 
 
 def _latest_outcome(imu_serial=None):

@@ -60,6 +60,15 @@ def index_paths(target: Target, paths, engine=None) -> SyncReport:
             except SQLAlchemyError as exc:
                 raise database_error(target, exc) from None
             try:
+                with engine.connect() as connection:
+                    where = connection.execute(select(runs.c.path).where(runs.c.run_id == entry.run_id)).scalar()
+            except SQLAlchemyError as exc:
+                raise database_error(target, exc) from None
+            if where is not None and where != str(path) and Path(where).exists():
+                problems.append(f"{path}: not indexed: run {entry.run_id} is indexed from {where}, which is still there "
+                                "(a copy?); the database keeps one file per run")
+                continue
+            try:
                 with engine.begin() as connection:
                     write_entry(connection, entry)
             except SQLAlchemyError as exc:
@@ -69,3 +78,18 @@ def index_paths(target: Target, paths, engine=None) -> SyncReport:
     finally:
         engine.dispose()
     return SyncReport(tuple(indexed), tuple(problems))
+
+
+def missing_runs(target: Target, folder: str | Path) -> list[str]:
+    """Run ids indexed from files in ``folder`` (or below) that are no longer there."""
+    from sqlalchemy import select
+
+    prefix = os.path.abspath(folder).rstrip(os.sep) + os.sep
+    engine = open_database(target)
+    try:
+        with engine.connect() as connection:
+            rows = connection.execute(select(runs.c.run_id, runs.c.path)).all()
+    finally:
+        engine.dispose()
+    return [r.run_id for r in rows if r.path.startswith(prefix) and not Path(r.path).exists()]
+
