@@ -134,17 +134,20 @@ def _show(table, args) -> int:
     else:
         from common.files import create_new
 
+        if not Path(args.csv).parent.is_dir():
+            raise BenchError(f"--csv {args.csv}: the folder {Path(args.csv).parent} does not exist")
         create_new(args.csv, table.csv().encode("utf-8"))
         print(f"{len(table.rows)} row(s) -> {args.csv}")
     return EXIT_OK
 
 
 def cmd_db_runs(args) -> int:
+    from bench.db.engine import reading
     from bench.db.queries import find_runs
 
     engine = _database(args)
     try:
-        with engine.connect() as connection:
+        with reading(engine) as connection:
             table = find_runs(connection, args.station, args.procedure, args.operator, args.outcome, args.serial,
                               args.since, args.until)
     finally:
@@ -153,13 +156,14 @@ def cmd_db_runs(args) -> int:
 
 
 def cmd_db_history(args) -> int:
+    from bench.db.engine import reading
     from bench.db.queries import unit_parameters, unit_records, unit_runs
 
     if args.csv is not None and args.what == "all":
         raise BenchError("--csv writes one table: give --what runs, records or parameters")
     engine = _database(args)
     try:
-        with engine.connect() as connection:
+        with reading(engine) as connection:
             tables = {"runs": unit_runs(connection, args.serial), "records": unit_records(connection, args.serial),
                       "parameters": unit_parameters(connection, args.serial, args.parameters)}
     finally:
@@ -179,6 +183,7 @@ def cmd_db_history(args) -> int:
 def cmd_spc(args) -> int:
     from datetime import datetime, timezone
 
+    from bench.db.engine import reading
     from bench.db.queries import printable
     from bench.spc import study
     from common.files import create_new, ensure_folder, json_text
@@ -188,7 +193,7 @@ def cmd_spc(args) -> int:
         raise BenchError(f"--baseline {args.baseline}: expected at least 3 units")
     engine = _database(args)
     try:
-        with engine.connect() as connection:
+        with reading(engine) as connection:
             doc = study(connection, args.limits_name, args.measurement, args.by, args.since, args.until, args.procedure,
                         args.baseline, reanalysis=args.reanalysis)
     finally:

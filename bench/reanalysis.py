@@ -202,7 +202,7 @@ def _reanalyze(engine, paths, folder, reanalysis, limits, target, scheduler, wor
     from sqlalchemy import select
 
     from bench import __version__
-    from bench.db.engine import database_error
+    from bench.db.engine import database_error, reading
     from bench.db.index import dialect_insert, write_entry
     from bench.db.schema import reanalyses, records, runs
     from bench.db.sync import index_paths
@@ -225,7 +225,7 @@ def _reanalyze(engine, paths, folder, reanalysis, limits, target, scheduler, wor
             todo.setdefault(run_id_of(path), str(Path(path).resolve()))
         except Exception as exc:  # noqa: BLE001 - a file that is not a run is reported, not fatal
             failed.append(Outcome(str(path), "", None, problem=str(exc)))
-    with engine.connect() as c:
+    with reading(engine) as c:
         done = set(c.execute(select(records.c.run_id).where(records.c.reanalysis == reanalysis)).scalars())
         indexed = set(c.execute(select(runs.c.run_id)).scalars())
     skipped = tuple(sorted(set(todo) & done))

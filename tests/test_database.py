@@ -9,6 +9,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 import uuid
 from pathlib import Path
 
@@ -327,3 +328,20 @@ def test_dates_at_the_end_of_the_calendar_and_control_characters_in_names(tmp_pa
     assert main(["db", "runs", "--db", url, "--until", "9999-12-31", "--csv", "-"]) == 0
     assert len(capsys.readouterr().out.splitlines()) == 3
     assert Table(("station",), (("line\x1b[2J\x07",),)).text().splitlines()[1] == "line\\x1b[2J\\x07"
+
+
+def test_a_reader_neither_waits_for_a_writer_nor_holds_one_up(tmp_path, runs_folder, capsys):
+    """SQLite: a station writing (its transaction holds the write lock) while an
+    engineer queries; the query reads what was committed, at once."""
+    url = f"sqlite:///{tmp_path / 'r.sqlite'}"
+    index_paths(Target(url, "test"), run_files(runs_folder))
+    writer = open_database(Target(url, "test"))
+    with writer.begin() as c:  # BEGIN IMMEDIATE: the write lock, held until the block ends
+        c.execute(sa.text("UPDATE runs SET operator = 'busy'"))
+        t0 = time.monotonic()
+        assert main(["db", "runs", "--db", url, "--csv", "-"]) == 0
+        assert time.monotonic() - t0 < 10  # the busy timeout, were it waiting, is 30 s
+    writer.dispose()
+    assert ",ana," in capsys.readouterr().out  # the committed operator, not the writer's uncommitted one
+    assert main(["db", "runs", "--db", url, "--csv", str(tmp_path / "no" / "such" / "x.csv")]) == 2
+    assert "does not exist" in capsys.readouterr().err and not (tmp_path / "no").exists()

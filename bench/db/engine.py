@@ -122,7 +122,9 @@ def _engine(url: str):
 
             @event.listens_for(engine, "begin")
             def _begin(connection):
-                connection.exec_driver_sql("BEGIN IMMEDIATE")
+                # a reader (reading()) takes no write lock: it neither waits for a writer nor holds one up
+                read_only = connection.get_execution_options().get(READ_ONLY)
+                connection.exec_driver_sql("BEGIN" if read_only else "BEGIN IMMEDIATE")
 
             return engine
         return create_engine(url, poolclass=NullPool, connect_args={"connect_timeout": CONNECT_TIMEOUT_S})
@@ -134,6 +136,15 @@ def _engine(url: str):
         if password:
             detail = detail.replace(password, "***")
         raise DatabaseError(f"database URL {shown!r}: {detail}") from None
+
+
+READ_ONLY = "bench_read_only"
+
+
+def reading(engine):
+    """A connection of ``engine`` for reading only (context manager): on SQLite
+    its transaction begins deferred, not with the write lock every other takes."""
+    return engine.connect().execution_options(**{READ_ONLY: True})
 
 
 def alembic_config(connection):
@@ -165,17 +176,25 @@ def open_database(target: Target):
             raise DatabaseError(f"results database {target.shown}: the folder {folder} does not exist")
     engine = _engine(target.url)
     known = known_revisions()
+
+    def check(current: str | None) -> None:
+        if current is not None and current not in known:
+            raise DatabaseError(
+                f"results database {target.shown}: its schema is at revision {current}, newer than this version "
+                f"of bench knows (up to {known[-1]}); use a newer bench with it, or another database (--db)")
+
     try:
-        with engine.begin() as connection:
-            if engine.dialect.name == "postgresql":
-                connection.exec_driver_sql(f"SELECT pg_advisory_xact_lock({_LOCK_KEY})")
+        with reading(engine) as connection:  # the usual case, at this version's schema: no write lock taken
             current = stored_revision(connection)
-            if current is not None and current not in known:
-                raise DatabaseError(
-                    f"results database {target.shown}: its schema is at revision {current}, newer than this version "
-                    f"of bench knows (up to {known[-1]}); use a newer bench with it, or another database (--db)")
-            if current != known[-1]:
-                command.upgrade(alembic_config(connection), "head")
+        check(current)
+        if current != known[-1]:
+            with engine.begin() as connection:
+                if engine.dialect.name == "postgresql":
+                    connection.exec_driver_sql(f"SELECT pg_advisory_xact_lock({_LOCK_KEY})")
+                current = stored_revision(connection)  # again, under the lock: another station may have migrated it
+                check(current)
+                if current != known[-1]:
+                    command.upgrade(alembic_config(connection), "head")
     except SQLAlchemyError as exc:
         engine.dispose()
         raise database_error(target, exc) from None

@@ -13,7 +13,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from bench.db.engine import Target, database_error, open_database
+from bench.db.engine import Target, database_error, open_database, reading
 from bench.db.index import read_entry, write_entry
 from bench.db.schema import runs
 from common.errors import BenchError
@@ -50,7 +50,7 @@ def index_paths(target: Target, paths, engine=None) -> SyncReport:
         for path in paths:
             path = Path(os.path.abspath(path))  # a link stays one: read_entry refuses a re-analysis' view
             try:
-                with engine.connect() as connection:
+                with reading(engine) as connection:
                     known = connection.execute(select(runs.c.file_sha256).where(
                         runs.c.path == str(path), runs.c.status == "complete")).scalar()
                 entry = read_entry(path, known)
@@ -60,7 +60,7 @@ def index_paths(target: Target, paths, engine=None) -> SyncReport:
             except SQLAlchemyError as exc:
                 raise database_error(target, exc) from None
             try:
-                with engine.connect() as connection:
+                with reading(engine) as connection:
                     where = connection.execute(select(runs.c.path).where(runs.c.run_id == entry.run_id)).scalar()
             except SQLAlchemyError as exc:
                 raise database_error(target, exc) from None
@@ -87,7 +87,7 @@ def missing_runs(target: Target, folder: str | Path) -> list[str]:
     prefix = os.path.abspath(folder).rstrip(os.sep) + os.sep
     engine = open_database(target)
     try:
-        with engine.connect() as connection:
+        with reading(engine) as connection:
             rows = connection.execute(select(runs.c.run_id, runs.c.path)).all()
     finally:
         engine.dispose()
