@@ -320,6 +320,7 @@ def _to_database(db: str | None, path) -> None:
 
 DB_RETRY_S = (0.5, 2.0)  # pauses between the attempts to write the results database after a command
 
+
 def _load_limits(path):
     if path is None:
         return None

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+from collections import Counter
 from pathlib import Path
 
 from bench import __version__
@@ -264,10 +265,7 @@ def cmd_reanalyze(args) -> int:
         summary = reanalyze(paths, args.out, reanalysis, args.limits, target, args.scheduler, args.workers, progress)
     for f in summary.failed:
         print(f"bench: {f.path}: not re-analysed: {f.problem}", file=sys.stderr)
-    outcomes: dict[str, int] = {}
-    for d in summary.done:
-        key = d.outcome.split(" (")[0]
-        outcomes[key] = outcomes.get(key, 0) + 1
+    outcomes = Counter(d.outcome for d in summary.done)
     rate = len(summary.done) / summary.wall_s * 60 if summary.wall_s > 0 else 0.0
     print(f"re-analysis {summary.reanalysis}: {len(summary.done)} run(s) done in {summary.wall_s:.0f} s "
           f"({rate:.1f} per minute), {len(summary.skipped)} done before, {len(summary.failed)} failed -> {summary.folder}")

@@ -50,6 +50,7 @@ class Outcome:
     entry: Entry | None
     outcome: str = ""  # the new record's outcome
     problem: str = ""
+    refused: str = ""  # declared analyses the data refused (the record says what that leaves unmeasured)
     seconds: float = 0.0
     bytes_read: int = 0  # by this task's process, from /proc/self/io (Linux; 0 elsewhere)
     reused: bool = False  # the record was on disk already: indexed, not recomputed
@@ -115,7 +116,7 @@ def reanalyse_run(path: str, folder: str, reanalysis: str, limits_path: str | No
         elif view.resolve() != run:
             raise BenchError(f"{view}: already the view of another run file ({view.resolve()})")
         reused = any(not r.problem for r in list_records(view))
-        outcome = ""
+        outcome, refused = "", []
         if not reused:
             ensure_folder(run_folder(view))
             if limits_path is not None:
@@ -129,12 +130,11 @@ def reanalyse_run(path: str, folder: str, reanalysis: str, limits_path: str | No
             if done.record_path is None:
                 raise BenchError(done.failure)
             outcome = done.record.outcome
-            if refused:
-                outcome += " (" + "; ".join(refused) + ")"
         entry = read_entry(view, reanalysis=reanalysis)
         if reused and entry.rows["records"]:
             outcome = entry.rows["records"][-1]["outcome"]
-        return Outcome(str(run), run_id, entry, outcome, "", time.perf_counter() - t0, _read_bytes() - read0, reused)
+        return Outcome(str(run), run_id, entry, outcome, "", "; ".join(refused),
+                       time.perf_counter() - t0, _read_bytes() - read0, reused)
     except Exception as exc:  # noqa: BLE001 - one run's failure is reported, never the whole re-analysis'
         return Outcome(str(run), run_id, None, problem=f"{type(exc).__name__}: {exc}" if not isinstance(exc, BenchError)
                        else str(exc), seconds=time.perf_counter() - t0)
@@ -158,10 +158,16 @@ def reanalyze(paths, folder: str | Path, reanalysis: str, limits_path: str | Non
     scheduler's address; else a local cluster of ``workers`` processes, or,
     with ``workers`` 0, this process alone (no Dask). ``progress``: a
     :class:`bench.progress.Phases`."""
+    from sqlalchemy import select
     from sqlalchemy.exc import SQLAlchemyError
 
-    from bench.db.engine import database_error, open_database
+    from bench import __version__
+    from bench.db.engine import database_error, open_database, reading
+    from bench.db.index import dialect_insert, write_entry
+    from bench.db.schema import reanalyses, records, runs
+    from bench.db.sync import index_paths
     from bench.progress import Phases
+    from common.clock import utc_now
 
     progress = progress or Phases.silent()
     t0 = time.perf_counter()
@@ -171,7 +177,63 @@ def reanalyze(paths, folder: str | Path, reanalysis: str, limits_path: str | Non
     engine = open_database(target)
     failed: list[Outcome] = []
     try:
-        return _reanalyze(engine, paths, folder, reanalysis, limits, target, scheduler, workers, progress, t0, failed)
+        with engine.begin() as c:
+            c.execute(dialect_insert(c, reanalyses).on_conflict_do_nothing(),
+                      [{"reanalysis": reanalysis, "created_utc": utc_now(), "software_version": __version__,
+                        "limits": limits or AS_RECORDED, "folder": str(folder / reanalysis)}])
+            known = c.execute(select(reanalyses.c.limits, reanalyses.c.folder)
+                              .where(reanalyses.c.reanalysis == reanalysis)).one()
+        if known.limits != (limits or AS_RECORDED) or known.folder != str(folder / reanalysis):
+            raise BenchError(f"re-analysis {reanalysis!r} exists with limits {known.limits} in {known.folder}: "
+                             "give the same to resume it, or another --id")
+        progress.phase("reading the run files")
+        todo: dict[str, str] = {}
+        for path in paths:
+            try:
+                todo.setdefault(run_id_of(path), str(Path(path).resolve()))
+            except Exception as exc:  # noqa: BLE001 - a file that is not a run is reported, not fatal
+                failed.append(Outcome(str(path), "", None, problem=str(exc)))
+        with reading(engine) as c:
+            done = set(c.execute(select(records.c.run_id).where(records.c.reanalysis == reanalysis)).scalars())
+            indexed = set(c.execute(select(runs.c.run_id)).scalars())
+        skipped = tuple(sorted(set(todo) & done))
+        todo = {k: v for k, v in todo.items() if k not in done}
+        missing = [p for k, p in todo.items() if k not in indexed]
+        if missing:  # a re-analysis' rows stand beside the run's own: those must be there first
+            progress.phase(f"indexing {len(missing)} run(s) the database does not have yet")
+            report = index_paths(target, missing)
+            for k, p in list(todo.items()):
+                if k not in indexed and k not in report.indexed:
+                    failed.append(Outcome(p, k, None, problem="the run itself could not be indexed first: "
+                                          + "; ".join(report.problems)))
+                    del todo[k]
+        progress.phase(f"re-analysing {len(todo)} run(s)" + (f" ({len(skipped)} done before)" if skipped else ""))
+        progress.count(len(todo), "runs", rate=True)
+        written: list[Outcome] = []
+
+        def take(outcome: Outcome) -> None:
+            if outcome.entry is None:
+                failed.append(outcome)
+            else:
+                try:
+                    with engine.begin() as c:
+                        write_entry(c, outcome.entry)
+                except SQLAlchemyError as exc:
+                    raise database_error(target, exc, f"run {outcome.run_id} not written: ") from None
+                written.append(outcome)
+            progress.advance()
+            said = outcome.outcome + (f" ({outcome.refused})" if outcome.refused else "") if outcome.entry else outcome.problem
+            progress.phase(f"{outcome.run_id or outcome.path}: {said}")
+
+        args = [(p, str(folder), reanalysis, limits) for p in todo.values()]
+        startup = 0.0
+        if workers == 0 and scheduler is None:
+            for a in args:
+                take(reanalyse_run(*a))
+        elif args:
+            startup = _on_dask(args, scheduler, workers, take)
+        return Summary(reanalysis, folder / reanalysis, tuple(written), skipped, tuple(failed), time.perf_counter() - t0,
+                       startup)
     except SQLAlchemyError as exc:
         raise database_error(target, exc) from None
     finally:
@@ -196,75 +258,6 @@ def _claim(folder: Path) -> int:
         raise BenchError(f"re-analysis {folder.name!r} is being run by another process ({folder}); "
                          "run it again with the same --id once that one has ended: it goes on where it stopped") from None
     return fd
-
-
-def _reanalyze(engine, paths, folder, reanalysis, limits, target, scheduler, workers, progress, t0, failed) -> Summary:
-    from sqlalchemy import select
-
-    from bench import __version__
-    from bench.db.engine import database_error, reading
-    from bench.db.index import dialect_insert, write_entry
-    from bench.db.schema import reanalyses, records, runs
-    from bench.db.sync import index_paths
-    from common.clock import utc_now
-    from sqlalchemy.exc import SQLAlchemyError
-
-    with engine.begin() as c:
-        c.execute(dialect_insert(c, reanalyses).on_conflict_do_nothing(),
-                  [{"reanalysis": reanalysis, "created_utc": utc_now(), "software_version": __version__,
-                    "limits": limits or AS_RECORDED, "folder": str(folder / reanalysis)}])
-        known = c.execute(select(reanalyses.c.limits, reanalyses.c.folder)
-                          .where(reanalyses.c.reanalysis == reanalysis)).one()
-    if known.limits != (limits or AS_RECORDED) or known.folder != str(folder / reanalysis):
-        raise BenchError(f"re-analysis {reanalysis!r} exists with limits {known.limits} in {known.folder}: "
-                         "give the same to resume it, or another --id")
-    progress.phase("reading the run files")
-    todo: dict[str, str] = {}
-    for path in paths:
-        try:
-            todo.setdefault(run_id_of(path), str(Path(path).resolve()))
-        except Exception as exc:  # noqa: BLE001 - a file that is not a run is reported, not fatal
-            failed.append(Outcome(str(path), "", None, problem=str(exc)))
-    with reading(engine) as c:
-        done = set(c.execute(select(records.c.run_id).where(records.c.reanalysis == reanalysis)).scalars())
-        indexed = set(c.execute(select(runs.c.run_id)).scalars())
-    skipped = tuple(sorted(set(todo) & done))
-    todo = {k: v for k, v in todo.items() if k not in done}
-    missing = [p for k, p in todo.items() if k not in indexed]
-    if missing:  # a re-analysis' rows stand beside the run's own: those must be there first
-        progress.phase(f"indexing {len(missing)} run(s) the database does not have yet")
-        report = index_paths(target, missing)
-        for k, p in list(todo.items()):
-            if k not in indexed and k not in report.indexed:
-                failed.append(Outcome(p, k, None, problem="the run itself could not be indexed first: "
-                                      + "; ".join(report.problems)))
-                del todo[k]
-    progress.phase(f"re-analysing {len(todo)} run(s)" + (f" ({len(skipped)} done before)" if skipped else ""))
-    progress.count(len(todo), "runs", rate=True)
-    written: list[Outcome] = []
-
-    def take(outcome: Outcome) -> None:
-        if outcome.entry is None:
-            failed.append(outcome)
-        else:
-            try:
-                with engine.begin() as c:
-                    write_entry(c, outcome.entry)
-            except SQLAlchemyError as exc:
-                raise database_error(target, exc, f"run {outcome.run_id} not written: ") from None
-            written.append(outcome)
-        progress.advance()
-        progress.phase(f"{outcome.run_id or outcome.path}: {outcome.outcome or outcome.problem}")
-
-    args = [(p, str(folder), reanalysis, limits) for p in todo.values()]
-    startup = 0.0
-    if workers == 0 and scheduler is None:
-        for a in args:
-            take(reanalyse_run(*a))
-    elif args:
-        startup = _on_dask(args, scheduler, workers, take)
-    return Summary(reanalysis, folder / reanalysis, tuple(written), skipped, tuple(failed), time.perf_counter() - t0,
-                   startup)
 
 
 def _warm_up() -> None:

@@ -21,7 +21,7 @@ from collections import defaultdict
 from fnmatch import fnmatchcase
 
 from analysis.spc import RULES, capability, individuals_chart
-from bench.db.queries import day_start
+from bench.db.queries import started_within
 from bench.db.schema import measurements, record_duts, records, runs
 from common.errors import BenchError
 
@@ -50,11 +50,7 @@ def study(connection, limits_name: str | None = None, pattern: str = "*", by: st
 
     if by not in BY:
         raise BenchError(f"--by {by!r}: expected one of {', '.join(BY)}")
-    period = []
-    if since:
-        period.append(runs.c.started_utc >= day_start(since, "--since"))
-    if until:
-        period.append(runs.c.started_utc < day_start(until, "--until", next_day=True))
+    period = started_within(since, until)
     if procedure:
         period.append(runs.c.procedure_name == procedure)
     period.append(records.c.reanalysis.is_(None) if reanalysis is None else records.c.reanalysis == reanalysis)

@@ -27,7 +27,7 @@ from reports.measurements import CALIBRATION, values_of_calibration, values_of_n
 from reports.run_results import RESULT_DOCUMENTS
 
 _DOCUMENT = {"calibration": "calibration_json", "noise": "noise_json"}
-_FINISHED = ("complete", "aborted", "incomplete")
+_FINISHED = ("complete", "aborted")  # a run file's statuses once it has ended ("running" before)
 
 
 @dataclass(frozen=True)
@@ -141,14 +141,14 @@ def _more_rows(path: Path, info, run_id: str, rows: dict[str, list[dict]], reana
         # one record that cannot be indexed is left out, named; the run and its other records are not
         found = {"records": [], "record_duts": [], "measurements": []}
         try:
-            problem = stored.problem or _record_problem(stored.path)
+            problem = stored.problem
             if not problem:
-                doc = json.loads(stored.path.read_text(encoding="utf-8"))
-                if doc.get("run_id") != run_id:
-                    problem = f"it is a record of run {str(doc.get('run_id'))[:80]!r}, not of this run ({run_id})"
-                else:
-                    _record_rows(doc, stored.path, found)
-                    problem = next((p for name, rs in found.items() for r in rs if (p := too_long(name, r))), "")
+                text = stored.path.read_text(encoding="utf-8")  # read once: parsed, checked and stored whole
+                doc = json.loads(text)
+                problem = _record_problem(doc, run_id)
+            if not problem:
+                _record_rows(doc, text, stored.path, found)
+                problem = next((p for name, rs in found.items() for r in rs if (p := too_long(name, r))), "")
         except KeyError as exc:
             problem = f"not a record this version can index: it has no field {exc}"
         except (ValueError, TypeError, AttributeError) as exc:
@@ -167,14 +167,16 @@ def _more_rows(path: Path, info, run_id: str, rows: dict[str, list[dict]], reana
     return Entry(run_id, rows, tuple(skipped))
 
 
-def _record_problem(path: Path) -> str:
-    doc = json.loads(path.read_text(encoding="utf-8"))
+def _record_problem(doc, run_id: str) -> str:
+    """Why the record ``doc``, found in run ``run_id``'s folder, is not indexed, or ''."""
     if not isinstance(doc, dict):
         return "not a record (its JSON is not an object)"
     if "record_sha256" not in doc:
         return "a version 1 record (unsealed)"
     if seal_digest(doc) != doc["record_sha256"]:
         return "its seal does not match its content (altered after it was written)"
+    if doc.get("run_id") != run_id:
+        return f"it is a record of run {str(doc.get('run_id'))[:80]!r}, not of this run ({run_id})"
     return ""
 
 
@@ -188,7 +190,8 @@ def too_long(table: str, row: dict) -> str:
     return ""
 
 
-def _record_rows(doc: dict, path: Path, rows: dict[str, list[dict]]) -> None:
+def _record_rows(doc: dict, text: str, path: Path, rows: dict[str, list[dict]]) -> None:
+    """The rows of record ``doc`` (the file ``path``, whose ``text`` is stored whole)."""
     rid = doc["record_id"]
     rule = doc["decision_rule"]
     rows["records"].append({
@@ -197,7 +200,7 @@ def _record_rows(doc: dict, path: Path, rows: dict[str, list[dict]]) -> None:
         "limits_sha256": doc["limits_sha256"], "run_file_sha256": doc["run_file_sha256"],
         "analyses_sha256": doc["analyses_sha256"], "record_sha256": doc["record_sha256"], "operator": doc["operator"],
         "software_version": doc["software_version"], "evaluated_utc": doc["evaluated_utc"], "path": str(path),
-        "document": path.read_text(encoding="utf-8"),
+        "document": text,
     })
     for d in doc["duts"]:
         rows["record_duts"].append({"record_id": rid, "imu": d["imu"], "serial": d["serial"], "outcome": d["outcome"]})

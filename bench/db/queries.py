@@ -2,7 +2,7 @@
 
 Every function returns a :class:`Table`: the CLI prints it, or writes it as
 CSV for people who use their own tools. Times are the stored ISO 8601 UTC
-text (``2026-12-22T10:00:00.000Z``), so a date filter is a prefix compare.
+text (``2026-12-22T10:00:00.000Z``), so a date filter compares text with text.
 Parameter values are shown in the display unit of their measurement group
 (reports/measurements.py), with that unit in the column.
 """
@@ -63,6 +63,16 @@ def day_start(text: str, what: str, next_day: bool = False) -> str:
         return "9999-12-31T23:59:59.999Z~"
 
 
+def started_within(since: str | None, until: str | None) -> list:
+    """The conditions on a run's start for ``--since`` / ``--until`` (UTC days, both included)."""
+    found = []
+    if since:
+        found.append(runs.c.started_utc >= day_start(since, "--since"))
+    if until:
+        found.append(runs.c.started_utc < day_start(until, "--until", next_day=True))
+    return found
+
+
 def _latest_outcome(imu_serial=None):
     """The outcome of a run's newest record (for the DUT of ``imu_serial`` if given), as a scalar subquery."""
     from sqlalchemy import select
@@ -99,10 +109,7 @@ def find_runs(connection, station: str | None = None, procedure: str | None = No
     for column, value in ((runs.c.station_name, station), (runs.c.procedure_name, procedure), (runs.c.operator, operator)):
         if value is not None:
             q = q.where(column == value)
-    if since:
-        q = q.where(runs.c.started_utc >= day_start(since, "--since"))
-    if until:
-        q = q.where(runs.c.started_utc < day_start(until, "--until", next_day=True))
+    q = q.where(*started_within(since, until))
     if serial is not None:
         q = q.where(runs.c.run_id.in_(select(run_duts.c.run_id).where(run_duts.c.serial == serial)))
     if outcome is not None:

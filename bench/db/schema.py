@@ -33,7 +33,7 @@ runs = Table(
     Column("run_id", String(64), primary_key=True),
     Column("path", Text, nullable=False),  # the run file as last indexed (absolute)
     Column("file_sha256", String(64)),  # None while the run is being written
-    Column("status", String(16), nullable=False),  # running, complete, aborted, incomplete
+    Column("status", String(16), nullable=False),  # complete, aborted, interrupted (a file left "running")
     Column("reason", Text, nullable=False),
     Column("stopped_by", String(16), nullable=False),
     Column("mode", String(16), nullable=False),  # sim, hardware, replay, import

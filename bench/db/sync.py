@@ -37,14 +37,14 @@ def run_files(folder: str | Path) -> list[Path]:
                   key=lambda p: (p.name, str(p)))
 
 
-def index_paths(target: Target, paths, engine=None) -> SyncReport:
-    """Index each run file of ``paths`` into ``target`` (an Engine may be
-    given already open). Raises :class:`DatabaseError` only when the
-    database itself cannot be opened; everything else is in the report."""
+def index_paths(target: Target, paths) -> SyncReport:
+    """Index each run file of ``paths`` into ``target``. Raises
+    :class:`DatabaseError` only when the database itself cannot be opened
+    or written; everything else is in the report."""
     from sqlalchemy import select
     from sqlalchemy.exc import SQLAlchemyError
 
-    engine = engine or open_database(target)
+    engine = open_database(target)
     indexed, problems = [], []
     try:
         for path in paths:
