@@ -69,8 +69,7 @@ def test_patterns_one_point_short_do_not_fire():
     assert 4 not in _fired([0.3, -0.3] * 6 + [0.3])
     assert 5 not in _fired([2.5, 0.0, -2.2])  # beyond 2 sigma, but on opposite sides
     assert 7 not in _fired([0.2, -0.2] * 7)
-    assert 8 not in _fired([1.5] * 8) or 2 in _fired([1.5] * 8)  # one-sided: rule 8 needs both sides
-    assert 8 not in _fired([1.5] * 8)
+    assert 8 not in _fired([1.5] * 8)  # one-sided: rule 8 needs both sides
 
 
 def test_in_control_data_raise_the_textbook_false_alarm_rate():
