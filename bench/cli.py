@@ -77,6 +77,7 @@ def _plan_warnings(plan: Plan) -> list[str]:
 def cmd_run(args) -> int:
     from dataclasses import replace
 
+    from bench.db.live import LiveRows
     from bench.operator import AutoOperator, OperatorCancelled, TerminalOperator, ask_serial, resolve_serials
     from bench.progress import Progress
     from bench.runner import run_plan
@@ -103,16 +104,20 @@ def cmd_run(args) -> int:
     if not config.simulated and has_prompts and not args.yes and not sys.stdin.isatty():
         raise BenchError("the procedure has prompts but there is no terminal to answer them; use --yes to answer them automatically")
     operator = AutoOperator() if config.simulated or args.yes else TerminalOperator()
+    # forked before the helper, which must not hold a pipe of the helper's
+    live = LiveRows(args.db, args.out, real_time=not config.simulated)
     helper = _post_run_helper(args, plan, limits)
     progress = Progress(len(plan.steps), plan.estimated_duration, enabled=not args.quiet)
     try:
-        outcome = run_plan(plan, args.out, operator, seed=args.seed, operator_name=args.operator or "", subscribers=(progress,))
+        outcome = run_plan(plan, args.out, operator, seed=args.seed, operator_name=args.operator or "",
+                           subscribers=(progress, live))
     except BaseException:
         if helper is not None:
             helper.cancel()
         raise
     finally:  # the line ends before anything else is printed, even when the run raised
         progress.close()
+        live.close()
     if helper is not None and not outcome.file_broken:
         code = helper.hand_over(outcome)
         if code is not None:
@@ -123,6 +128,7 @@ def cmd_run(args) -> int:
 
 
 def _resume(args) -> int:
+    from bench.db.live import LiveRows
     from bench.operator import AutoOperator, TerminalOperator
     from bench.progress import Progress, step_number
     from bench.resume import resume_point
@@ -142,10 +148,13 @@ def _resume(args) -> int:
         print(f"resuming run {point.run_id} at {step_number(first, n)}"
               + (f"; {stored} stored and re-simulated first, unrecorded" if simulated and first else ""), file=sys.stderr)
     progress = Progress(len(plan.steps), plan.estimated_duration, enabled=not args.quiet)
+    live = LiveRows(args.db, point.path.parent, real_time=not simulated)
     try:
-        outcome = run_plan(plan, None, operator, operator_name=args.operator or "", subscribers=(progress,), resume=point)
+        outcome = run_plan(plan, None, operator, operator_name=args.operator or "", subscribers=(progress, live),
+                           resume=point)
     finally:
         progress.close()
+        live.close()
     return _ended(plan, outcome, limits, args.operator, args.quiet, args.db)
 
 

@@ -123,8 +123,9 @@ def cmd_db_sync(args) -> int:
     if gone:
         print(f"warning: {len(gone)} run(s) indexed from {args.folder} are no longer there (kept in the database as "
               f"what was): {', '.join(gone[:5])}{' ...' if len(gone) > 5 else ''}", file=sys.stderr)
-    print(f"{len(done.indexed)} of {len(files)} run file(s) in {args.folder} indexed in {target.shown}")
-    return EXIT_OK if len(done.indexed) == len(files) else EXIT_ABORTED
+    running = f"; {len(done.running)} still running, indexed when they end" if done.running else ""
+    print(f"{len(done.indexed)} of {len(files)} run file(s) in {args.folder} indexed in {target.shown}{running}")
+    return EXIT_OK if len(done.indexed) + len(done.running) == len(files) else EXIT_ABORTED
 
 
 def _show(table, args) -> int:

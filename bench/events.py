@@ -6,7 +6,8 @@ store (:class:`bench.runstore.RunRecorder`) writes them to the run file, the
 console progress draws them, tests check them; a results database or a
 live web view is one more subscriber. Times are bench time, s.
 
-Order within a run: ``RunStarted``, then per step ``StepStarted``,
+Order within a run: ``RunOpened`` (from the runner, once the run file
+exists), ``RunStarted``, then per step ``StepStarted``,
 ``StepTimes`` (when its measurement window is known), ``TableBlock`` and
 ``ImuBlock`` as they are drained, ``LinkStatistics``, ``StepFinished``;
 ``Fault`` if the run ends early; ``RunFinished`` last, always.
@@ -17,14 +18,29 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from bench.plan import PlanStep
+from bench.plan import Plan, PlanStep
 from drivers.imu.protocol import ImuSamples
 from drivers.table.protocol import TableStates
 
 log = logging.getLogger("bench")
+
+
+@dataclass(frozen=True, eq=False)
+class RunOpened:
+    """The run's file ``path`` exists, for run ``run_id`` of ``plan``, with the
+    root attributes ``attrs`` it holds now (bench/runstore.py; plain values;
+    ``started_utc`` is set when the run starts). ``first_step`` > 0: an
+    interrupted run is continued in its own file."""
+
+    run_id: str
+    path: Path
+    plan: Plan
+    attrs: dict
+    first_step: int = 0
 
 
 @dataclass(frozen=True)
@@ -111,7 +127,8 @@ class RunFinished:
     stopped_by: str
 
 
-Event = RunStarted | StepStarted | StepTimes | TableBlock | ImuBlock | LinkStatistics | StepFinished | Fault | RunFinished
+Event = (RunOpened | RunStarted | StepStarted | StepTimes | TableBlock | ImuBlock | LinkStatistics | StepFinished | Fault
+         | RunFinished)
 Sink = Callable[[Event], None]
 
 

@@ -17,7 +17,7 @@ from bench import __version__
 from bench.assembly import Station, build_station, clock_for
 from bench.operator import Operator
 from bench.plan import Plan
-from bench.events import EventStream, Sink
+from bench.events import EventStream, RunOpened, Sink
 from bench.resume import ResumePoint
 from bench.runstore import RunMeta, RunRecorder, RunWriter, new_run_id
 from bench.sequencer import RunResult, Sequencer, StopRequest
@@ -84,6 +84,7 @@ def run_plan(
         else:
             writer = RunWriter(path, plan, meta, attrs)
         events = EventStream(critical=(RunRecorder(writer),), others=subscribers)
+        events.publish(RunOpened(run_id, path, plan, writer.root_attrs(), writer.first_step))
         stop = StopRequest()
         handled = (signal.SIGINT, signal.SIGTERM)
         in_main_thread = threading.current_thread() is threading.main_thread()

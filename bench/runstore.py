@@ -298,6 +298,10 @@ class RunWriter:
         os.rename(partial, self.path)
         fsync_directory(self.path.parent)
 
+    def root_attrs(self) -> dict:
+        """The file's root attributes as they are now, plain values."""
+        return {k: _plain(v) for k, v in self.file.attrs.items()}
+
     def _devices(self, plan: Plan) -> None:
         self.axis_names = plan.station.table.axis_names
         self.imu_rates = {imu.name: imu.sample_rate_hz for imu in plan.station.imus}

@@ -8,7 +8,11 @@ import os
 # small fits here only oversubscribes the machine (measured 8x slower on a loaded 2-core machine)
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import subprocess  # noqa: E402
+import sys  # noqa: E402
 import textwrap  # noqa: E402
+import time  # noqa: E402
+import uuid  # noqa: E402
 from pathlib import Path
 
 import pytest
@@ -57,3 +61,69 @@ def pytest_xdist_auto_num_workers(config):
     tests wait on real time (Modbus timeouts, watchdogs, killed processes):
     170 s instead of 215 s for the default set on 2 cores (measured 2026-12-21)."""
     return (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1) + 1
+
+
+@pytest.fixture(scope="session")
+def postgres_admin(tmp_path_factory):
+    """The admin URL of a PostgreSQL server: .ci/run's (BENCH_TEST_POSTGRES_URL), else one started here."""
+    given = os.environ.get("BENCH_TEST_POSTGRES_URL")
+    if given:
+        yield given
+        return
+    from tests import postgres_cluster
+
+    if postgres_cluster.binaries() is None:
+        pytest.skip("no PostgreSQL server binaries here (Debian's postgresql package; .ci/run installs it)")
+    import shutil
+    import tempfile
+
+    parent = Path(tempfile.mkdtemp(prefix="bench-test-postgres-"))  # not under pytest's folder: the server's user must enter it
+    parent.chmod(0o755)
+    url = postgres_cluster.start(parent / "cluster")
+    yield url
+    postgres_cluster.stop(parent / "cluster")
+    shutil.rmtree(parent, ignore_errors=True)
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def db_url(request, tmp_path):
+    """A new, empty database of each kind."""
+    import sqlalchemy as sa
+
+    if request.param == "sqlite":
+        return f"sqlite:///{tmp_path / 'results.sqlite'}"
+    admin = request.getfixturevalue("postgres_admin")
+    name = f"t_{uuid.uuid4().hex[:12]}"
+    engine = sa.create_engine(admin, isolation_level="AUTOCOMMIT", poolclass=sa.pool.NullPool)
+    with engine.connect() as c:
+        c.exec_driver_sql(f"CREATE DATABASE {name}")
+    engine.dispose()
+    return admin.rsplit("/", 1)[0] + "/" + name
+
+
+VIRTUAL_BENCH_STATION = "stations/virtual-bench.yaml"  # as the README names it, from the checkout
+VIRTUAL_BENCH_SEED = 7
+
+
+@pytest.fixture
+def virtual_bench(tmp_path, monkeypatch):
+    """`bench simulate` with its defaults, in a private runtime folder that the runs (same environment) find."""
+    runtime = tmp_path / "run"
+    runtime.mkdir(mode=0o700)
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(runtime))
+    sim = subprocess.Popen([sys.executable, "-m", "bench", "simulate", "--seed", str(VIRTUAL_BENCH_SEED)],
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        line = sim.stdout.readline()
+        lines.append(line)
+        if line.startswith("ready") or not line:
+            break
+    assert lines[-1].startswith("ready"), "".join(lines)
+    assert f"--station {VIRTUAL_BENCH_STATION}" in "".join(lines)  # it says which station file finds it
+    yield VIRTUAL_BENCH_STATION
+    sim.terminate()
+    assert sim.wait(10) == 0
+    print(sim.stdout.read())  # the emitters' counts, for a failing test's log
+    assert sorted(os.listdir(runtime / "imu-bench")) == ["lock"]  # links and instance.json removed

@@ -10,8 +10,6 @@ import shutil
 import subprocess
 import sys
 import time
-import uuid
-from pathlib import Path
 
 import pytest
 import sqlalchemy as sa
@@ -23,7 +21,6 @@ from bench.db.queries import find_runs, unit_parameters, unit_records, unit_runs
 from bench.db.sync import index_paths, run_files
 from bench.runstore import file_sha256
 
-from tests import postgres_cluster
 from tests.conftest import BUILTIN_STATION, PROCEDURES, ROOT
 
 LIMITS = ROOT / "reports" / "limits" / "tactical-mems.yaml"
@@ -36,40 +33,6 @@ def station(tmp_path_factory):
     path = tmp_path_factory.mktemp("station") / "station.yaml"
     path.write_text(BUILTIN_STATION.replace("sample_rate: 1000 Hz", "sample_rate: 100 Hz"))
     return str(path)
-
-
-@pytest.fixture(scope="session")
-def postgres_admin(tmp_path_factory):
-    """The admin URL of a PostgreSQL server: .ci/run's (BENCH_TEST_POSTGRES_URL), else one started here."""
-    given = os.environ.get("BENCH_TEST_POSTGRES_URL")
-    if given:
-        yield given
-        return
-    if postgres_cluster.binaries() is None:
-        pytest.skip("no PostgreSQL server binaries here (Debian's postgresql package; .ci/run installs it)")
-    import shutil
-    import tempfile
-
-    parent = Path(tempfile.mkdtemp(prefix="bench-test-postgres-"))  # not under pytest's folder: the server's user must enter it
-    parent.chmod(0o755)
-    url = postgres_cluster.start(parent / "cluster")
-    yield url
-    postgres_cluster.stop(parent / "cluster")
-    shutil.rmtree(parent, ignore_errors=True)
-
-
-@pytest.fixture(params=["sqlite", "postgresql"])
-def db_url(request, tmp_path):
-    """A new, empty database of each kind."""
-    if request.param == "sqlite":
-        return f"sqlite:///{tmp_path / 'results.sqlite'}"
-    admin = request.getfixturevalue("postgres_admin")
-    name = f"t_{uuid.uuid4().hex[:12]}"
-    engine = sa.create_engine(admin, isolation_level="AUTOCOMMIT", poolclass=sa.pool.NullPool)
-    with engine.connect() as c:
-        c.exec_driver_sql(f"CREATE DATABASE {name}")
-    engine.dispose()
-    return admin.rsplit("/", 1)[0] + "/" + name
 
 
 def dump(url: str) -> dict[str, list[tuple]]:
@@ -113,7 +76,7 @@ def test_a_database_of_a_newer_schema_is_refused(db_url):
     with engine.begin() as c:
         c.execute(sa.text("UPDATE alembic_version SET version_num = '9999'"))
     engine.dispose()
-    with pytest.raises(DatabaseError, match=r"revision 9999, newer than this version of bench knows \(up to 0002\)"):
+    with pytest.raises(DatabaseError, match=rf"revision 9999, newer than this version of bench knows \(up to {schema.REVISION}\)"):
         open_database(Target(db_url, "test"))
 
 
@@ -263,7 +226,7 @@ def test_bad_database_settings_are_named(tmp_path, capsys, monkeypatch):
 
 
 def test_a_database_of_the_first_schema_upgrades_in_place_keeping_every_row(db_url, runs_folder):
-    """Made at revision 0001 (before re-analyses), filled, then opened by this version."""
+    """Made at revision 0001 (before re-analyses and live rows), filled, then opened by this version."""
     from alembic import command
 
     from bench.db.engine import alembic_config
@@ -276,7 +239,7 @@ def test_a_database_of_the_first_schema_upgrades_in_place_keeping_every_row(db_u
     with engine.begin() as c:
         for name in ("runs", "run_duts", "steps", "analyses", "parameters", "records", "record_duts", "measurements"):
             table = sa.Table(name, sa.MetaData(), autoload_with=c)  # the 0001 table, as it is in the database
-            c.execute(table.insert(), entry.rows[name])
+            c.execute(table.insert(), [{k: v for k, v in r.items() if k in table.c} for r in entry.rows[name]])
     engine.dispose()
     open_database(Target(db_url, "test")).dispose()
     after = dump(db_url)
@@ -284,7 +247,9 @@ def test_a_database_of_the_first_schema_upgrades_in_place_keeping_every_row(db_u
     engine = sa.create_engine(db_url, poolclass=sa.pool.NullPool)
     with engine.connect() as c:
         assert c.execute(sa.text("SELECT count(*) FROM records WHERE reanalysis IS NULL")).scalar() == 2
-        assert c.execute(sa.text("SELECT version_num FROM alembic_version")).scalar() == schema.REVISION == "0002"
+        assert c.execute(sa.text("SELECT version_num FROM alembic_version")).scalar() == schema.REVISION == "0003"
+        assert c.execute(sa.text("SELECT heard_utc FROM runs")).all() == [(None,)]  # indexed from its file
+        c.execute(sa.text("UPDATE steps SET record_start_s = NULL WHERE step_index = 16"))  # 0003: a window not known
     engine.dispose()
 
 

@@ -7,7 +7,6 @@ run in-process within the estimates' sigmas."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import time
@@ -18,11 +17,11 @@ import numpy as np
 import pytest
 
 from tests.benchmarks.kill_safety import differences, step_data
+from tests.conftest import VIRTUAL_BENCH_SEED, VIRTUAL_BENCH_STATION
 
 ROOT = Path(__file__).resolve().parent.parent
 PROCEDURE = ROOT / "procedures" / "quick-calibration.yaml"
-STATION = "stations/virtual-bench.yaml"  # as the README names it, from the checkout
-SEED = 7
+STATION, SEED = VIRTUAL_BENCH_STATION, VIRTUAL_BENCH_SEED  # the virtual_bench fixture's (tests/conftest.py)
 
 
 def _bench(*args, **kwargs):
@@ -45,30 +44,6 @@ def _parameters(doc) -> tuple[np.ndarray, np.ndarray]:
             values.append(v[fitted])
             sigmas.append(s[fitted])
     return np.concatenate(values), np.concatenate(sigmas)
-
-
-@pytest.fixture
-def virtual_bench(tmp_path, monkeypatch):
-    """`bench simulate` with its defaults, in a private runtime folder that the runs (same environment) find."""
-    runtime = tmp_path / "run"
-    runtime.mkdir(mode=0o700)
-    monkeypatch.setenv("XDG_RUNTIME_DIR", str(runtime))
-    sim = subprocess.Popen([sys.executable, "-m", "bench", "simulate", "--seed", str(SEED)],
-                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines = []
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        line = sim.stdout.readline()
-        lines.append(line)
-        if line.startswith("ready") or not line:
-            break
-    assert lines[-1].startswith("ready"), "".join(lines)
-    assert f"--station {STATION}" in "".join(lines)  # it says which station file finds it
-    yield STATION
-    sim.terminate()
-    assert sim.wait(10) == 0
-    print(sim.stdout.read())  # the emitters' counts, for a failing test's log
-    assert sorted(os.listdir(runtime / "imu-bench")) == ["lock"]  # links and instance.json removed
 
 
 @pytest.mark.slow

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from bench.assembly import build_station
-from bench.events import (EventStream, Fault, ImuBlock, LinkStatistics, RunFinished, RunStarted, StepFinished, StepStarted,
+from bench.events import (EventStream, Fault, ImuBlock, LinkStatistics, RunFinished, RunOpened, RunStarted, StepFinished, StepStarted,
                           StepTimes, TableBlock)
 from bench.operator import AutoOperator
 from bench.plan import compile_plan
@@ -36,7 +36,11 @@ def _run(tmp_path, write, text=SHORT, subscribers=(), prepare=None):
 def test_the_events_of_a_run_come_in_order_and_the_file_holds_exactly_them(tmp_path, write):
     plan, outcome, events = _run(tmp_path, write, PROMPT)
     assert outcome.result.status == "complete"
-    assert isinstance(events[0], RunStarted) and events[0].first_step == 0
+    opened = events[0]
+    assert isinstance(opened, RunOpened) and (opened.run_id, opened.path, opened.plan, opened.first_step) == (
+        outcome.run_id, outcome.path, plan, 0)
+    assert opened.attrs["status"] == "running" and opened.attrs["steps_planned"] == len(plan.steps)
+    assert isinstance(events[1], RunStarted) and events[1].first_step == 0
     assert isinstance(events[-1], RunFinished) and events[-1].status == "complete" and events[-1].table_stopped
     assert not any(isinstance(e, Fault) for e in events)
     # per step: started, its measurement window, data, counters, finished; nothing outside a step but the ends

@@ -107,7 +107,7 @@ def _run_row(path: Path, a: dict, status: str, run_id: str, sha256: str | None) 
             "operator": str(a.get("operator", "")), "software_version": str(a["software_version"]),
             "seed": None if a.get("seed") is None else str(a["seed"]), "started_utc": str(a["started_utc"]),
             "ended_utc": str(a["ended_utc"]) if a.get("ended_utc") else None,
-            "steps_planned": int(a["steps_planned"]), "steps_completed": int(a["steps_completed"]),
+            "steps_planned": int(a["steps_planned"]), "steps_completed": int(a["steps_completed"]), "heard_utc": None,
         }
     except KeyError as exc:
         raise ValueError(f"{path}: the run file has no root attribute {exc}") from None
@@ -119,8 +119,8 @@ def _more_rows(path: Path, info, run_id: str, rows: dict[str, list[dict]], reana
     """The steps', analyses' and records' rows of the run (``rows`` holds its own and its DUTs')."""
     for st in info.steps:
         rows["steps"].append({"run_id": run_id, "step_index": st.index, "kind": st.kind, "name": st.name, "status": st.status,
-                              "t_start_s": st.t_start, "t_end_s": st.t_end, "record_start_s": st.record_start,
-                              "record_end_s": st.record_end, "samples": sum(st.samples.values())})
+                              "t_start_s": _number(st.t_start), "t_end_s": _number(st.t_end),
+                              "record_start_s": _number(st.record_start), "record_end_s": _number(st.record_end), "samples": sum(st.samples.values())})
     skipped = []
     by_imu = {r["imu"]: r["serial"] for r in rows["run_duts"]}
     for name in RESULT_DOCUMENTS:

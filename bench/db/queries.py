@@ -14,6 +14,7 @@ import io
 from dataclasses import dataclass
 from fnmatch import fnmatchcase
 
+from bench.db import SILENT_AFTER_S
 from bench.db.schema import analyses, parameters, record_duts, records, run_duts, runs
 from common import units as u
 from common.errors import BenchError
@@ -86,6 +87,23 @@ def _latest_outcome(imu_serial=None):
     return q.order_by(records.c.evaluated_utc.desc(), records.c.record_id.desc()).limit(1).scalar_subquery()
 
 
+def shown_status(status: str, heard_utc: str | None, now=None) -> str:
+    """A run's status as the CLI shows it: a live row (``running``) whose run
+    has not been heard from for :data:`bench.db.SILENT_AFTER_S` is
+    ``silent`` (killed with its process, or its station's link to the
+    database down; ``bench db sync`` of its folder settles it)."""
+    from datetime import datetime, timezone
+
+    if status != "running":
+        return status
+    now = now or datetime.now(timezone.utc)
+    try:
+        heard = datetime.fromisoformat(str(heard_utc))
+    except ValueError:
+        return "silent"
+    return "running" if (now - heard).total_seconds() < SILENT_AFTER_S else "silent"
+
+
 RUN_COLUMNS = ("run id", "started (UTC)", "status", "station", "procedure", "operator", "mode", "steps", "outcome", "DUTs",
                "file")
 
@@ -103,8 +121,8 @@ def find_runs(connection, station: str | None = None, procedure: str | None = No
     duts = (select(func.group_concat(run_duts.c.serial) if connection.dialect.name == "sqlite"
                    else func.string_agg(run_duts.c.serial, ","))
             .where(run_duts.c.run_id == runs.c.run_id).scalar_subquery())
-    q = select(runs.c.run_id, runs.c.started_utc, runs.c.status, runs.c.station_name, runs.c.procedure_name,
-               runs.c.operator, runs.c.mode, runs.c.steps_completed, runs.c.steps_planned, latest.label("outcome"),
+    q = select(runs.c.run_id, runs.c.started_utc, runs.c.status, runs.c.heard_utc, runs.c.station_name,
+               runs.c.procedure_name, runs.c.operator, runs.c.mode, runs.c.steps_completed, runs.c.steps_planned, latest.label("outcome"),
                duts.label("duts"), runs.c.path)
     for column, value in ((runs.c.station_name, station), (runs.c.procedure_name, procedure), (runs.c.operator, operator)):
         if value is not None:
@@ -115,7 +133,8 @@ def find_runs(connection, station: str | None = None, procedure: str | None = No
     if outcome is not None:
         q = q.where(latest.is_(None) if outcome == "none" else latest == outcome)
     rows = connection.execute(q.order_by(runs.c.started_utc, runs.c.run_id)).all()
-    return Table(RUN_COLUMNS, tuple((r.run_id, r.started_utc, r.status, r.station_name, r.procedure_name, r.operator, r.mode,
+    return Table(RUN_COLUMNS, tuple((r.run_id, r.started_utc, shown_status(r.status, r.heard_utc), r.station_name,
+                                     r.procedure_name, r.operator, r.mode,
                                      f"{r.steps_completed}/{r.steps_planned}", r.outcome or "-", r.duts or "",
                                      r.path) for r in rows))
 
@@ -125,12 +144,13 @@ def unit_runs(connection, serial: str) -> Table:
     from sqlalchemy import select
 
     latest = _latest_outcome(serial)
-    q = (select(runs.c.run_id, runs.c.started_utc, runs.c.status, runs.c.station_name, run_duts.c.imu,
+    q = (select(runs.c.run_id, runs.c.started_utc, runs.c.status, runs.c.heard_utc, runs.c.station_name, run_duts.c.imu,
                 runs.c.procedure_name, runs.c.operator, latest.label("outcome"), runs.c.path)
          .join(run_duts, run_duts.c.run_id == runs.c.run_id).where(run_duts.c.serial == serial)
          .order_by(runs.c.started_utc, runs.c.run_id))
     return Table(("run id", "started (UTC)", "status", "station", "position", "procedure", "operator", "outcome", "file"),
-                 tuple((r.run_id, r.started_utc, r.status, r.station_name, r.imu, r.procedure_name, r.operator,
+                 tuple((r.run_id, r.started_utc, shown_status(r.status, r.heard_utc), r.station_name, r.imu,
+                        r.procedure_name, r.operator,
                         r.outcome or "-", r.path) for r in connection.execute(q).all()))
 
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 from sqlalchemy import (Boolean, Column, Float, ForeignKeyConstraint, Index, Integer, MetaData, String, Table, Text,
                         UniqueConstraint)
 
-REVISION = "0002"  # the newest migration's revision: what this version of bench reads and writes
+REVISION = "0003"  # the newest migration's revision: what this version of bench reads and writes
 
 metadata = MetaData()
 
@@ -33,7 +33,8 @@ runs = Table(
     Column("run_id", String(64), primary_key=True),
     Column("path", Text, nullable=False),  # the run file as last indexed (absolute)
     Column("file_sha256", String(64)),  # None while the run is being written
-    Column("status", String(16), nullable=False),  # complete, aborted, interrupted (a file left "running")
+    # complete, aborted, interrupted (a file left "running"); running: a live row (bench/db/live.py)
+    Column("status", String(16), nullable=False),
     Column("reason", Text, nullable=False),
     Column("stopped_by", String(16), nullable=False),
     Column("mode", String(16), nullable=False),  # sim, hardware, replay, import
@@ -48,6 +49,7 @@ runs = Table(
     Column("ended_utc", String(32)),
     Column("steps_planned", Integer, nullable=False),
     Column("steps_completed", Integer, nullable=False),
+    Column("heard_utc", String(32)),  # a live row's last sign of its run (bench.db.HEARTBEAT_S); None once indexed from its file
 )
 Index("runs_started", runs.c.started_utc)
 Index("runs_station", runs.c.station_name, runs.c.started_utc)
@@ -70,10 +72,11 @@ steps = Table(
     Column("kind", String(16), nullable=False),
     Column("name", Text, nullable=False),
     Column("status", String(16), nullable=False),
-    Column("t_start_s", Float, nullable=False),
-    Column("t_end_s", Float, nullable=False),
-    Column("record_start_s", Float, nullable=False),
-    Column("record_end_s", Float, nullable=False),
+    # None: not known (a step still running, or cut off by a kill; one stopped before its table settled has no window)
+    Column("t_start_s", Float),
+    Column("t_end_s", Float),
+    Column("record_start_s", Float),
+    Column("record_end_s", Float),
     Column("samples", Integer, nullable=False),  # over all IMUs
     ForeignKeyConstraint(["run_id"], ["runs.run_id"], ondelete="CASCADE"),
 )

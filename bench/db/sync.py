@@ -16,6 +16,7 @@ from pathlib import Path
 from bench.db.engine import Target, database_error, open_database, reading
 from bench.db.index import read_entry, write_entry
 from bench.db.schema import runs
+from bench.runstore import is_being_written
 from common.errors import BenchError
 
 
@@ -23,6 +24,7 @@ from common.errors import BenchError
 class SyncReport:
     indexed: tuple[str, ...]  # run ids written
     problems: tuple[str, ...]  # "PATH: why", one per run not indexed or part of a run left out
+    running: tuple[str, ...] = ()  # run files still being written: their own command indexes them when they end
 
 
 def run_files(folder: str | Path) -> list[Path]:
@@ -40,15 +42,19 @@ def run_files(folder: str | Path) -> list[Path]:
 def index_paths(target: Target, paths) -> SyncReport:
     """Index each run file of ``paths`` into ``target``. Raises
     :class:`DatabaseError` only when the database itself cannot be opened
-    or written; everything else is in the report."""
+    or written (:attr:`DatabaseError.transient`); everything else, a run's
+    rows refused included, is in the report."""
     from sqlalchemy import select
     from sqlalchemy.exc import SQLAlchemyError
 
     engine = open_database(target)
-    indexed, problems = [], []
+    indexed, problems, running = [], [], []
     try:
         for path in paths:
             path = Path(os.path.abspath(path))  # a link stays one: read_entry refuses a re-analysis' view
+            if is_being_written(path):
+                running.append(str(path))
+                continue
             try:
                 with reading(engine) as connection:
                     known = connection.execute(select(runs.c.file_sha256).where(
@@ -72,12 +78,16 @@ def index_paths(target: Target, paths) -> SyncReport:
                 with engine.begin() as connection:
                     write_entry(connection, entry)
             except SQLAlchemyError as exc:
-                raise database_error(target, exc, f"run {entry.run_id} not written: ") from None
+                error = database_error(target, exc, f"run {entry.run_id} not written: ")
+                if error.transient:  # the database, not this run: the runs after it would fail too
+                    raise error from None
+                problems.append(f"{path}: not indexed: {error}")  # refused by a constraint: the others go on
+                continue
             indexed.append(entry.run_id)
             problems += [f"{path}: {p}" for p in entry.skipped]
     finally:
         engine.dispose()
-    return SyncReport(tuple(indexed), tuple(problems))
+    return SyncReport(tuple(indexed), tuple(problems), tuple(running))
 
 
 def missing_runs(target: Target, folder: str | Path) -> list[str]:
