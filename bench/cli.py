@@ -224,15 +224,17 @@ def _ended(plan, outcome, limits, operator: str | None, quiet: bool = False, db:
 
 def _after_run(plan, outcome, limits, operator: str | None, quiet: bool = False) -> int:
     """Print the outcome; on a complete run, the procedure's analyses and the report."""
+    from bench.pipeline import after_run
+
     result = outcome.result
     print(f"run {outcome.run_id}: {result.status}, {result.steps_completed}/{len(plan.steps)} steps -> {outcome.path}")
     code = EXIT_OK
     if result.status != "complete":
         print(f"reason: {result.reason}", file=sys.stderr)
         code = EXIT_INTERRUPTED if "Ctrl-C" in result.reason else EXIT_ABORTED
-    else:
-        code = max(code, _analyses(outcome.path, plan.procedure.analyses, quiet))
-    if limits is not None or (result.status == "complete" and plan.procedure.analyses):
+    analyses, sign = after_run(result.status, plan.procedure.analyses, limits)
+    code = max(code, _analyses(outcome.path, analyses, quiet))
+    if sign:
         code = max(code, _report(outcome.path, limits, operator))
     return code
 
@@ -288,46 +290,12 @@ def _after_import(source, path, imported, limits, operator, done: str, quiet: bo
 
 
 def _to_database(db: str | None, path) -> None:
-    """Index the run at ``path`` (its file, analyses and records) into the
-    results database (:mod:`bench.db`), retried a few times. Never changes
-    the command's outcome: the run's files are the truth, and a database
-    that cannot be written is a warning naming it, which ``bench db sync``
-    catches up with."""
-    import time
+    """Index the run at ``path`` into the results database
+    (:func:`bench.db.sync.index_run`); what went wrong is a warning."""
+    from bench.db.sync import index_run
 
-    from bench.db.engine import DatabaseError, resolve
-    from bench.db.sync import index_paths
-
-    path = Path(path)
-    if path.is_symlink():  # a re-analysis' view of a run (bench/reanalysis.py): its rows are bench reanalyze's to write
-        print(f"warning: results database: {path} is a link to {path.resolve()} (a re-analysis' view?); not indexed",
-              file=sys.stderr)
-        return
-    later = f"the run's files are complete; `bench db sync {path.parent}` indexes it later"
-    try:
-        target = resolve(db, path.parent)
-        if target.url is None:
-            return
-        for pause in DB_RETRY_S + (None,):
-            try:
-                done = index_paths(target, [path])
-            except DatabaseError as exc:
-                if exc.transient and pause is not None:
-                    time.sleep(pause)
-                    continue
-                print(f"warning: {exc}; {later}", file=sys.stderr)
-                return
-            for problem in done.problems:
-                print(f"warning: results database: {problem}", file=sys.stderr)
-            return
-    except BenchError as exc:  # the database's settings (a config file that is not one)
-        print(f"warning: results database: {exc}; {later}", file=sys.stderr)
-    except Exception as exc:  # a bug here must not turn a finished run into a failed command
-        print(f"warning: results database: internal error {type(exc).__name__}: {exc} (please report it); {later}",
-              file=sys.stderr)
-
-
-DB_RETRY_S = (0.5, 2.0)  # pauses between the attempts to write the results database after a command
+    for warning in index_run(db, path):
+        print(f"warning: {warning}", file=sys.stderr)
 
 
 def _load_limits(path):
@@ -617,6 +585,12 @@ def cmd_verify(args) -> int:
 DEFAULT_LINK_DIR = "the user's own: $XDG_RUNTIME_DIR/imu-bench, else /tmp/imu-bench-UID"  # drivers.sim.instance.user_folder
 
 
+def cmd_serve(args) -> int:
+    from station_app.server import serve
+
+    return serve(args.station, args.approved, args.out, args.db, args.host, args.port, args.speed)
+
+
 def cmd_simulate(args) -> int:
     import signal
     import threading
@@ -788,6 +762,18 @@ def build_parser() -> argparse.ArgumentParser:
                      help="inject a fault: KIND[:TARGET[:PROBABILITY]][@SECONDS], kinds " + ", ".join(FAULT_KINDS))
     sim.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     sim.set_defaults(func=cmd_simulate)
+
+    serve = sub.add_parser("serve", help="the operator station: run approved tests from a browser, live")
+    serve.add_argument("--station", help="station file (default: the built-in simulated one)")
+    serve.add_argument("--approved", required=True, metavar="FILE",
+                       help="the tests an operator may start here: procedure and limits pairs (docs/station-app.md)")
+    serve.add_argument("--out", default="runs", help="folder for the runs (default runs)")
+    serve.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    serve.add_argument("--port", type=int, default=8000, help="port (default 8000; 0: a free one, printed)")
+    serve.add_argument("--speed", type=float, default=1.0,
+                       help="a simulated station runs this many times faster than real time (default 1)")
+    db_option(serve)
+    serve.set_defaults(func=cmd_serve)
 
     verify = sub.add_parser("verify", help="check an acceptance record's seal and the files it relied on")
     verify.add_argument("record", help="RUN/records/RECORD_ID.json (or RUN/report.json, the current record)")

@@ -57,6 +57,14 @@ class SignOff:
         return self.report_path is not None and self.record.outcome in EXIT_ZERO
 
 
+def after_run(status: str, analyses, limits: Limits | None) -> tuple[tuple[str, ...], bool]:
+    """What follows a run that ended ``status``: the declared ``analyses`` to
+    run (only after a complete run), and whether to sign it off (with limits
+    always, an aborted run's record included; without, after analyses)."""
+    names = tuple(analyses) if status == "complete" else ()
+    return names, limits is not None or bool(names)
+
+
 def analyse(path, names, progress=None) -> list[AnalysisOutcome]:
     """Run the declared analyses ``names`` of a complete run. One the data
     refuse is reported and the others still run: the record then says which

@@ -51,6 +51,7 @@ def run_plan(
     mode: str | None = None,
     attrs: dict | None = None,
     subscribers: tuple[Sink, ...] = (),
+    stop: StopRequest | None = None,
 ) -> RunOutcome:
     """Run ``plan`` and store it under ``out_dir``; refuses a plan with violations.
     ``resume`` continues an interrupted run in its own file instead. ``mode``
@@ -61,8 +62,9 @@ def run_plan(
     events (:mod:`bench.events`) beside the run store; none of them can stop it.
     ``station`` may be given already built (tests inject faults this way);
     otherwise it is built from ``plan.station`` with ``seed``. Ctrl-C and
-    SIGTERM end the run at the next tick: table stopped, data kept, run
-    marked aborted.
+    SIGTERM (in the main thread), and ``stop`` set from another thread (the
+    operator station's Abort), end the run at the next tick: table stopped,
+    data kept, run marked aborted.
     """
     if not plan.ok:
         raise PlanRefused(list(plan.violations))
@@ -85,7 +87,7 @@ def run_plan(
             writer = RunWriter(path, plan, meta, attrs)
         events = EventStream(critical=(RunRecorder(writer),), others=subscribers)
         events.publish(RunOpened(run_id, path, plan, writer.root_attrs(), writer.first_step))
-        stop = StopRequest()
+        stop = stop or StopRequest()
         handled = (signal.SIGINT, signal.SIGTERM)
         in_main_thread = threading.current_thread() is threading.main_thread()
         previous = {s: signal.signal(s, stop) for s in handled} if in_main_thread else {}

@@ -84,29 +84,36 @@ class SettleTracker:
 
     Position steps check every axis' angle against its target (wrapped
     difference), rate steps the rate axis' rate against the commanded rate.
+    States from before ``not_before`` (the step's start) do not count: on
+    real time, the first drain of a step holds the table's states since the
+    last one, and a table already at its target then would have "settled"
+    before the step began, its window ending before any sample of it.
     """
 
-    def __init__(self, step: PositionStep | RateStep, axis_names: tuple[str, ...]):
+    def __init__(self, step: PositionStep | RateStep, axis_names: tuple[str, ...], not_before: float = -np.inf):
         self.step = step
         self.axis = axis_names.index(step.rate_axis) if isinstance(step, RateStep) else None
         self.targets = np.array(step.targets) if isinstance(step, PositionStep) else None
+        self.not_before = not_before
         self.since: float | None = None
 
     def update(self, states: TableStates) -> float | None:
         """Feed a block of states; returns the record start time once settled."""
-        if not len(states):
+        keep = states.time >= self.not_before
+        if not np.any(keep):
             return None
+        time = states.time[keep]
         if self.targets is not None:
-            ok = np.all(np.abs(wrap_angle(states.angle - self.targets)) <= self.step.settle_tolerance, axis=1)
+            ok = np.all(np.abs(wrap_angle(states.angle[keep] - self.targets)) <= self.step.settle_tolerance, axis=1)
         else:
-            ok = np.abs(states.rate[:, self.axis] - self.step.rate) <= self.step.settle_tolerance
+            ok = np.abs(states.rate[keep, self.axis] - self.step.rate) <= self.step.settle_tolerance
         bad = np.nonzero(~ok)[0]
         if len(bad):
             last = bad[-1]
-            self.since = float(states.time[last + 1]) if last + 1 < len(states) else None
+            self.since = float(time[last + 1]) if last + 1 < len(time) else None
         elif self.since is None:
-            self.since = float(states.time[0])
-        if self.since is not None and states.time[-1] - self.since >= self.step.settle_time - 1e-9:
+            self.since = float(time[0])
+        if self.since is not None and time[-1] - self.since >= self.step.settle_time - 1e-9:
             return self.since + self.step.settle_time
         return None
 
@@ -191,10 +198,10 @@ class Sequencer:
         match step:
             case PositionStep():
                 self.station.table.move_to(dict(zip(self.axis_names, step.targets)))
-                tracker = SettleTracker(step, self.axis_names)
+                tracker = SettleTracker(step, self.axis_names, t0)
             case RateStep():
                 self.station.table.set_rate(step.rate_axis, step.rate, step.acceleration)
-                tracker = SettleTracker(step, self.axis_names)
+                tracker = SettleTracker(step, self.axis_names, t0)
             case WaitStep():
                 pass
             case PromptStep():

@@ -8,6 +8,7 @@ clock, so every device agrees on what "now" is.
 
 from __future__ import annotations
 
+import math
 import time
 from datetime import datetime, timezone
 from typing import Protocol
@@ -37,6 +38,24 @@ class RealClock:
     def sleep(self, seconds: float) -> None:
         if seconds > 0:
             time.sleep(seconds)
+
+
+class PacedClock(RealClock):
+    """Real time ``speed`` times faster: a simulated bench shown as it runs
+    (the operator station), where :class:`VirtualClock` would be over in
+    seconds. The sequencer polls every ``tick`` of bench time, 50 ms of wall time."""
+
+    def __init__(self, speed: float = 1.0):
+        if not (math.isfinite(speed) and 0.1 <= speed <= 1000):
+            raise ValueError(f"a paced clock's speed {speed!r} is not between 0.1 and 1000")
+        super().__init__(tick=0.05 * speed)
+        self.speed = speed
+
+    def now(self) -> float:
+        return super().now() * self.speed
+
+    def sleep(self, seconds: float) -> None:
+        super().sleep(seconds / self.speed)
 
 
 class VirtualClock:

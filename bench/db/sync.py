@@ -103,3 +103,39 @@ def missing_runs(target: Target, folder: str | Path) -> list[str]:
         engine.dispose()
     return [r.run_id for r in rows if r.path.startswith(prefix) and not Path(r.path).exists()]
 
+
+RETRY_S = (0.5, 2.0)  # pauses between the attempts to write the results database after a command
+
+
+def index_run(option: str | None, path) -> list[str]:
+    """Index the run at ``path`` (its file, analyses and records) into the
+    database ``option`` (``--db``, or None: :func:`~bench.db.engine.resolve`
+    decides), retried a few times; returns warnings, each naming the
+    database. Never raises: the run's files are the truth, and a database
+    that cannot be written is a warning, which ``bench db sync`` catches up with."""
+    import time
+
+    from bench.db.engine import DatabaseError, resolve
+
+    path = Path(path)
+    if path.is_symlink():  # a re-analysis' view of a run (bench/reanalysis.py): its rows are bench reanalyze's to write
+        return [f"results database: {path} is a link to {path.resolve()} (a re-analysis' view?); not indexed"]
+    later = f"the run's files are complete; `bench db sync {path.parent}` indexes it later"
+    try:
+        target = resolve(option, path.parent)
+        if target.url is None:
+            return []
+        for pause in RETRY_S + (None,):
+            try:
+                done = index_paths(target, [path])
+            except DatabaseError as exc:
+                if exc.transient and pause is not None:
+                    time.sleep(pause)
+                    continue
+                return [f"{exc}; {later}"]
+            return [f"results database: {problem}" for problem in done.problems]
+    except BenchError as exc:  # the database's settings (a config file that is not one)
+        return [f"results database: {exc}; {later}"]
+    except Exception as exc:  # a bug here must not turn a finished run into a failed command
+        return [f"results database: internal error {type(exc).__name__}: {exc} (please report it); {later}"]
+

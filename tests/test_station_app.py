@@ -1,0 +1,151 @@
+"""The operator station (`bench serve`, station_app/) through its HTTP API,
+on a real server process: a run started from the station goes through the
+same run store, analyses and records as `bench run`; refusals of what an
+operator may not do; the live stream; Abort."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import pytest
+
+from bench.cli import main
+from bench.sequencer import SettleTracker
+from tests.station_server import FULL, QUICK, StationClient, station_server
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    out = tmp_path_factory.mktemp("station") / "runs"
+    with station_server(out) as base:
+        yield base, out
+
+
+def test_a_run_started_at_the_station_is_signed_off_as_bench_run_would(server, capsys):
+    base, out = server
+    client = StationClient(base)
+    assert client.post("/api/start", {"test": QUICK, "serials": ["ST-QUICK"]}).status_code == 200
+    seen = client.follow()
+    kinds = [m["type"] for m in seen]
+    assert kinds[0] == "state" and seen[0]["state"]["phase"] == "running"
+    assert "points" in kinds and "links" in kinds and kinds[-1] == "result"
+    assert kinds.count("step") == 2 * len(seen[0]["state"]["steps"])  # each step started, then finished
+    result = seen[-1]["result"]
+    assert result["status"] == "complete" and result["batch"] in ("pass", "fail", "conditional")
+    (dut,) = result["duts"]
+    assert dut["serial"] == "ST-QUICK" and sorted(dut["files"]) == ["ST-QUICK/calibration.h", "ST-QUICK/calibration.json"]
+    run = out / result["run_file"]
+    record = json.loads((run.with_suffix("") / result["record"]).read_text())
+    assert record["outcome"] == result["batch"] and record["operator"] == "local" and record["duts"][0]["serial"] == "ST-QUICK"
+    with h5py.File(run) as f:
+        assert f.attrs["status"] == "complete" and f.attrs["operator"] == "local"
+        assert f.attrs["station_app_test"] == "Quick calibration, tactical MEMS limits"
+        assert f.attrs["station_app_started_by"] == "local" and len(f.attrs["station_app_approvals_sha256"]) == 64
+    # the record verifies as any record does, and the files it names are served
+    assert main(["verify", str(run.with_suffix("") / result["record"])]) == 0
+    report = client.http.get(f"/runs/{result['run_id']}/{result['report']}")
+    assert report.status_code == 200 and "ST-QUICK" in report.text
+    # the points are decimated for display: one per 0.1 s of bench time, time-ordered, in deg/s
+    gyro = [row for m in seen if m["type"] == "points" for row in m["series"].get("imu1 gyro", [])]
+    times = [row[0] for row in gyro]
+    assert times == sorted(times) and len(gyro) > 50 and all(len(row) == 4 for row in gyro)
+    assert all(abs(b - a - 0.1) < 1e-6 for a, b in zip(times, times[1:]) if b - a < 0.15)
+    # the results database has it, as after bench run
+    capsys.readouterr()
+    assert main(["db", "history", "ST-QUICK", "--runs", str(out)]) == 0
+    history = capsys.readouterr().out
+    assert result["run_id"] in history and "complete" in history and result["batch"] in history
+
+
+def test_what_an_operator_may_not_do_is_refused(server):
+    base, out = server
+    client = StationClient(base)
+    before = sorted(out.glob("*.h5")) if out.exists() else []
+    for body, code, said in (
+        ({"test": 9, "serials": ["X"]}, 400, "not one of this station's approved tests"),
+        ({"test": "../../procedures/static.yaml", "serials": ["X"]}, 400, "not one of this station's approved tests"),
+        ({"test": QUICK, "serials": ["<b>x</b>"]}, 400, "DUT serial of imu1"),
+        ({"test": QUICK, "serials": ["A", "B"]}, 400, "expected 1 DUT serial"),
+        ({"test": QUICK, "serials": "X"}, 400, "expected 1 DUT serial"),
+    ):
+        r = client.post("/api/start", body)
+        assert r.status_code == code and said in r.json()["error"], (body, r.text)
+    r = client.http.post("/api/start", json={"test": QUICK, "serials": ["X"]})  # no CSRF token
+    assert r.status_code == 403 and "CSRF" in r.json()["error"]
+    r = client.post("/api/start", {"test": QUICK, "serials": ["X"]}, headers={"Origin": "http://evil.example"})
+    assert r.status_code == 403 and "another site" in r.json()["error"]
+    r = client.http.get("/", headers={"Host": "rebound.example:80"})
+    assert r.status_code == 421
+    for path in ("/runs/..%2F..%2Fetc/passwd", "/runs/x/../../../etc/passwd", "/runs/%2E%2E/secret"):
+        assert client.http.get(path).status_code == 404
+    assert (sorted(out.glob("*.h5")) if out.exists() else []) == before  # nothing ran
+    r = client.post("/api/abort")
+    assert r.status_code == 409 and "no run is going" in r.json()["error"]
+
+
+def test_a_second_start_is_refused_and_abort_stops_the_run_keeping_its_data(server):
+    base, out = server
+    client = StationClient(base)
+    assert client.post("/api/start", {"test": FULL, "serials": ["ST-ABORT"]}).status_code == 200
+    second = client.post("/api/start", {"test": QUICK, "serials": ["ST-2"]})
+    assert second.status_code == 409 and "one run at a time" in second.json()["error"]
+
+    def abort_after_two_steps(message):
+        if message["type"] == "step" and message["index"] == 2 and message.get("status") == "complete":
+            assert client.post("/api/abort").status_code == 200
+
+    seen = client.follow(on=abort_after_two_steps)
+    result = seen[-1]["result"]
+    assert result["status"] == "aborted" and "aborted by local at the station screen" in result["reason"]
+    assert result["batch"] == "aborted" and 3 <= result["steps_completed"] < 60
+    with h5py.File(out / result["run_file"]) as f:
+        assert f.attrs["status"] == "aborted" and f.attrs["stopped_by"] == "operator"
+        assert "aborted by local" in f.attrs["abort_reason"]
+        assert int(f.attrs["steps_completed"]) == result["steps_completed"]
+    # a browser that connects now is sent the run as it ended
+    state = StationClient(base).http.get("/api/state").json()
+    assert state["phase"] == "done" and state["result"]["run_id"] == result["run_id"]
+
+
+def test_the_history_page_lists_the_station_s_runs_and_finds_a_serial(server):
+    base, _ = server
+    client = StationClient(base)
+    page = client.http.get("/history", params={"serial": "ST-QUICK"})
+    assert page.status_code == 200 and "ST-QUICK" in page.text and "results database" in page.text
+    hostile = client.http.get("/history", params={"serial": "<script>alert(1)</script>"})
+    assert hostile.status_code == 200 and "<script>alert(1)" not in hostile.text and "&lt;script&gt;" in hostile.text
+
+
+def test_bad_settings_are_refused_before_anything_serves(tmp_path, capsys):
+    assert main(["serve", "--approved", "nope.yaml", "--port", "0"]) == 2
+    assert "nope.yaml" in capsys.readouterr().err
+    bad = tmp_path / "approved.yaml"
+    bad.write_text("approved:\n  - name: x\n    procedure: missing.yaml\n    approved_by: eng\n")
+    assert main(["serve", "--approved", str(bad), "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert f"{bad}:3" in err and "missing.yaml" in err
+    assert main(["serve", "--approved", str(bad), "--host", "0.0.0.0"]) == 2
+    assert "127.0.0.1 only" in capsys.readouterr().err
+    assert main(["serve", "--approved", str(bad), "--speed", "nan"]) == 2
+
+
+def test_settling_counts_only_states_from_the_step_s_start(write):
+    """On real time a step's first drain holds the states since the last one:
+    a table already at its target must not have settled before the step began."""
+    import numpy as np
+
+    from bench.plan import compile_plan
+    from bench.procedure import load_procedure
+    from bench.station import load_station
+    from drivers.table.protocol import TableStates
+    from tests.test_run import SHORT
+
+    plan = compile_plan(load_procedure(write("p.yaml", SHORT)), load_station())
+    step = plan.steps[0]
+    t = np.arange(0.0, 3.0, 0.01)
+    at_target = TableStates(time=t, angle=np.tile(step.targets, (len(t), 1)), rate=np.zeros((len(t), 3)),
+                            flags=np.zeros((len(t), 3), np.uint16))
+    assert SettleTracker(step, plan.station.table.axis_names).update(at_target) == pytest.approx(step.settle_time)
+    assert SettleTracker(step, plan.station.table.axis_names, 2.0).update(at_target) == pytest.approx(2.0 + step.settle_time)
+
