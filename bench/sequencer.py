@@ -141,6 +141,7 @@ class Sequencer:
         self.completed = first_step
         self._last_sample: dict[str, float] = {}  # bench time of each IMU's last sample (set when the run starts)
         self._last_state = 0.0
+        self._started = -np.inf  # bench time the run started (set when it does)
         periods = [1.0 / station.config.table.state_rate_hz] + [1.0 / i.sample_rate_hz for i in station.config.imus]
         self._slowest_period = max(periods)
 
@@ -149,7 +150,7 @@ class Sequencer:
         status, reason, stopped_by = "aborted", "", "fault"  # stopped_by: who ended an aborted run (acceptance reads it)
         try:
             # silence is measured from now: a resumed hardware run's clock does not start at 0
-            started = self.clock.now()
+            started = self._started = self.clock.now()
             self.events.publish(RunStarted(started, self.first_step))
             self._last_sample = dict.fromkeys(self.station.imus, started)
             self._last_state = started
@@ -255,6 +256,11 @@ class Sequencer:
     def _poll(self) -> TableStates:
         """Drain the table and every IMU into the running step; check faults."""
         states = self.station.table.read_states()
+        if len(states) and states.time[0] < self._started:
+            # what a simulated table made between its start and the run's (a paced clock runs meanwhile)
+            keep = states.time >= self._started
+            states = TableStates(time=states.time[keep], angle=states.angle[keep], rate=states.rate[keep],
+                                 flags=states.flags[keep])
         if len(states):
             self._last_state = float(states.time[-1])
             self.events.publish(TableBlock(states))

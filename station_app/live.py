@@ -10,8 +10,10 @@ connects mid-run is sent the state first, so it shows the run as it stands.
 feeds it, in the run's thread: samples are decimated for display to one
 point per :data:`DISPLAY_S` of bench time per series (block means; table
 rate in deg/s, gyro in deg/s, accelerometer in m/s^2, each in its sensor's
-frame) and sent at most every :data:`SEND_EVERY_S` of wall time, so that
-a 1 kHz IMU costs the page tens of points a second, never a thousand.
+frame) and sent every :data:`SEND_EVERY_S` of wall time at most, so that
+a 1 kHz IMU costs the page 20 points a second per series, never a thousand;
+a sample waits at most the rest of its bucket and one send interval
+(measured: tests/benchmarks/station_latency.py, docs/station-app.md).
 """
 
 from __future__ import annotations
@@ -27,9 +29,9 @@ import numpy as np
 from bench.events import (Event, Fault, ImuBlock, LinkStatistics, RunFinished, RunOpened, StepFinished, StepStarted,
                           TableBlock)
 
-DISPLAY_S = 0.1  # bench time per plotted point
-SEND_EVERY_S = 0.1  # wall time between point messages at most
-KEPT_POINTS = 3000  # per series, for a browser that connects mid-run (5 min of bench time)
+DISPLAY_S = 0.05  # bench time per plotted point
+SEND_EVERY_S = 0.05  # wall time between point messages at most
+KEPT_POINTS = 6000  # per series, for a browser that connects mid-run (5 min of bench time)
 QUEUE_LIMIT = 2000  # messages waiting for one browser; a browser that falls further behind is sent the state anew
 _DEG = 180.0 / math.pi
 
@@ -65,7 +67,8 @@ class Hub:
 
     def add_points(self, series: dict[str, list[list[float]]], arrived: float) -> None:
         """``series``: name -> rows of [bench time, values...]; ``arrived``: the wall time (epoch s)
-        the newest sample among them reached the server (the page measures its delay from it)."""
+        the oldest sample among them reached the server (the page measures the delay from it: the
+        longest any sample shown waited)."""
         with self._lock:
             for name, rows in series.items():
                 self.points.setdefault(name, deque(maxlen=KEPT_POINTS)).extend(rows)
@@ -114,8 +117,7 @@ class ScreenFeed:
         self._sums: dict[str, list] = {}  # series -> [bucket index, count, sum vector]
         self._pending: dict[str, list] = {}
         self._sent = time.monotonic()
-        self._newest = 0.0
-        self._axes: tuple[str, ...] = ()
+        self._oldest = math.inf  # wall time the oldest sample among the pending points arrived
 
     def __call__(self, event: Event) -> None:
         match event:
@@ -137,8 +139,7 @@ class ScreenFeed:
             case Fault(reason=reason, stopped_by=by):
                 self.hub.update({"type": "fault", "reason": reason, "stopped_by": by},
                                 faults=self.hub.state.get("faults", []) + [reason])
-            case RunOpened(run_id=run_id, plan=plan):
-                self._axes = plan.station.table.axis_names
+            case RunOpened(run_id=run_id):
                 self.hub.update({"type": "opened", "run_id": run_id}, run_id=run_id)
             case RunFinished(status=status, reason=reason, table_stopped=stopped):
                 self._flush()
@@ -146,10 +147,12 @@ class ScreenFeed:
                                 run_status=status, reason=reason, phase="analysing")
 
     def _add(self, name: str, times: np.ndarray, values: np.ndarray) -> None:
-        """Block means per DISPLAY_S bucket of bench time; a bucket is sent once the next one begins."""
+        """Block means per DISPLAY_S bucket of bench time; a bucket is sent once the next one begins,
+        stamped with the wall time its first sample reached this process."""
+        now = time.time()
         buckets = np.floor(times / DISPLAY_S).astype(np.int64)
         rows = []
-        current = self._sums.get(name)
+        current = self._sums.get(name)  # [bucket, count, sum, wall time of its first sample]
         starts = np.flatnonzero(np.diff(buckets, prepend=buckets[0] - 1))
         ends = np.append(starts[1:], len(buckets))
         for lo, hi in zip(starts, ends):
@@ -160,17 +163,18 @@ class ScreenFeed:
                 current[2] = current[2] + total
                 continue
             if current is not None:
-                rows.append([round((current[0] + 0.5) * DISPLAY_S, 4)] + [round(float(v), 6) for v in current[2] / current[1]])
-            current = [b, hi - lo, total]
+                rows.append(current)
+            current = [b, hi - lo, total, now]
         self._sums[name] = current
         if rows:
-            self._pending.setdefault(name, []).extend(rows)
-        self._newest = time.time()
+            self._oldest = min([self._oldest, *(r[3] for r in rows)])
+            self._pending.setdefault(name, []).extend(
+                [round((r[0] + 0.5) * DISPLAY_S, 4)] + [round(float(v), 6) for v in r[2] / r[1]] for r in rows)
         if time.monotonic() - self._sent >= SEND_EVERY_S:
             self._flush()
 
     def _flush(self) -> None:
         if self._pending:
-            self.hub.add_points(self._pending, self._newest)
-            self._pending = {}
+            self.hub.add_points(self._pending, self._oldest)
+            self._pending, self._oldest = {}, math.inf
         self._sent = time.monotonic()

@@ -17,7 +17,10 @@ ALLOWED = {
     "drivers": {"drivers", "analysis", "common"},
     "reports": {"reports", "analysis", "common"},
     "bench": {"bench", "drivers", "reports", "analysis", "common"},
+    "station_app": {"station_app", "bench", "drivers", "reports", "analysis", "common"},
 }
+# the one way up: the CLI's `bench serve` starts the station app, which sits above the application
+EXCEPTIONS = {("bench/cli.py", "station_app")}
 
 
 def project_imports(path):
@@ -41,7 +44,7 @@ def test_no_module_imports_a_layer_above_its_own(package):
     modules = sorted((ROOT / package).rglob("*.py"))
     assert modules
     wrong = [f"{m.relative_to(ROOT)}:{line} imports {top}" for m in modules for line, top in project_imports(m)
-             if top not in ALLOWED[package]]
+             if top not in ALLOWED[package] and (m.relative_to(ROOT).as_posix(), top) not in EXCEPTIONS]
     assert not wrong, "\n".join(wrong)
 
 

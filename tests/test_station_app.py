@@ -6,6 +6,7 @@ operator may not do; the live stream; Abort."""
 from __future__ import annotations
 
 import json
+import time
 
 import h5py
 import pytest
@@ -46,11 +47,12 @@ def test_a_run_started_at_the_station_is_signed_off_as_bench_run_would(server, c
     assert main(["verify", str(run.with_suffix("") / result["record"])]) == 0
     report = client.http.get(f"/runs/{result['run_id']}/{result['report']}")
     assert report.status_code == 200 and "ST-QUICK" in report.text
-    # the points are decimated for display: one per 0.1 s of bench time, time-ordered, in deg/s
+    # the points are decimated for display: one per 0.05 s of bench time, time-ordered, in deg/s
     gyro = [row for m in seen if m["type"] == "points" for row in m["series"].get("imu1 gyro", [])]
     times = [row[0] for row in gyro]
     assert times == sorted(times) and len(gyro) > 50 and all(len(row) == 4 for row in gyro)
-    assert all(abs(b - a - 0.1) < 1e-6 for a, b in zip(times, times[1:]) if b - a < 0.15)
+    assert all(abs(b - a - 0.05) < 1e-6 for a, b in zip(times, times[1:]) if b - a < 0.075)
+    assert all(m["arrived"] <= time.time() for m in seen if m["type"] == "points")
     # the results database has it, as after bench run
     capsys.readouterr()
     assert main(["db", "history", "ST-QUICK", "--runs", str(out)]) == 0
@@ -149,3 +151,27 @@ def test_settling_counts_only_states_from_the_step_s_start(write):
     assert SettleTracker(step, plan.station.table.axis_names).update(at_target) == pytest.approx(step.settle_time)
     assert SettleTracker(step, plan.station.table.axis_names, 2.0).update(at_target) == pytest.approx(2.0 + step.settle_time)
 
+
+
+def test_a_paced_simulated_run_keeps_nothing_from_before_it_started(tmp_path, write):
+    """A simulated table on a paced clock makes states from the moment it is
+    built; what it made before the run started belongs to no step (the run
+    file's check would call the first step damaged, and its analysis refuse)."""
+    from bench.assembly import build_station
+    from bench.operator import AutoOperator
+    from bench.plan import compile_plan
+    from bench.procedure import load_procedure
+    from bench.runner import run_plan
+    from bench.runstore import check_run
+    from bench.station import load_station
+    from common.clock import PacedClock
+    from tests.test_run import SHORT
+
+    config = load_station()
+    plan = compile_plan(load_procedure(write("p.yaml", SHORT)), config)
+    station = build_station(config, 3, PacedClock(100))
+    time.sleep(0.1)  # 10 s of bench time pass before the run starts (a loaded machine, a slow disk)
+    outcome = run_plan(plan, tmp_path / "runs", AutoOperator(), seed=3, station=station)
+    assert outcome.result.status == "complete"
+    checks = check_run(outcome.path)
+    assert len(checks) == len(plan.steps) and all(c.problems == () for c in checks), [c.problems for c in checks]

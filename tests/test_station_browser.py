@@ -94,13 +94,13 @@ def test_an_operator_answers_a_prompt_and_a_reconnect_mid_run_shows_the_run_as_i
         _wait(browser, lambda b: b.find_element(By.ID, "prompt").is_displayed())
         assert browser.find_element(By.ID, "prompt-message").text == "turn the cube"
         assert len(browser.find_elements(By.CSS_SELECTOR, "#steps li.complete")) == 2
-        assert int(_body(browser, "data-points")) > 50  # two 20 s positions plotted, 10 points a second
+        assert int(_body(browser, "data-points")) > 100  # two 20 s positions plotted, 20 points a second
         # a reload while the run waits (a browser closed and opened again): the run, its steps and its prompt as they stand
         browser.refresh()
         _wait(browser, lambda b: _body(b, "data-connected") == "yes", 30)
         assert _phase(browser) == "running" and browser.find_element(By.ID, "prompt").is_displayed()
         assert len(browser.find_elements(By.CSS_SELECTOR, "#steps li.complete")) == 2
-        assert int(_body(browser, "data-points")) > 50 and browser.find_element(By.ID, "serials").text == "imu1: BR-0"
+        assert int(_body(browser, "data-points")) > 100 and browser.find_element(By.ID, "serials").text == "imu1: BR-0"
         browser.find_element(By.ID, "prompt-done").click()
         _wait(browser, lambda b: not b.find_element(By.ID, "prompt").is_displayed())
         _wait(browser, lambda b: len(b.find_elements(By.CSS_SELECTOR, "#steps li.running")) == 1)

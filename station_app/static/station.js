@@ -4,6 +4,7 @@
   const csrf = document.querySelector('meta[name="csrf-token"]').content;
   const $ = (id) => document.getElementById(id);
   const charts = {};
+  const delays = window.stationDelays = [];  // read by tests/benchmarks/station_latency.py
   let state = null;
 
   async function post(path, body) {
@@ -58,7 +59,7 @@
     chart(imu + " gyro", $("chart-gyro"), imu + " gyro", ["x", "y", "z"], "deg/s");
   }
 
-  const WINDOW = 3000;  // points kept on a chart
+  const WINDOW = 6000;  // points kept on a chart: 5 min of bench time
   function addPoints(series) {
     for (const [name, rows] of Object.entries(series)) {
       const c = charts[name];
@@ -101,6 +102,7 @@
   }
 
   function links() {
+    $("links").hidden = !Object.keys(state.links || {}).length;  // an in-process simulation has no links
     const body = $("links").querySelector("tbody");
     body.replaceChildren(...Object.entries(state.links || {}).map(([dev, counters]) => {
       const tr = document.createElement("tr");
@@ -145,7 +147,7 @@
 
   function show() {
     const phase = state.phase || "idle";
-    $("start").hidden = phase === "running" || phase === "analysing";
+    $("start").hidden = phase !== "idle";  // after a run, "New test" brings it back
     $("live").hidden = phase === "idle";
     $("result").hidden = phase !== "done";
     $("abort").hidden = phase !== "running";
@@ -167,7 +169,13 @@
         addPoints(m.series); drawCharts(); countPoints();
         for (const rows of Object.values(m.series)) if (rows.length) state.t = Math.max(state.t || 0, rows[rows.length - 1][0]);
         progress();
-        document.body.dataset.delay = (Date.now() / 1000 - m.arrived).toFixed(4);
+        // how long the oldest sample shown waited from its arrival at the server to the frame that draws it
+        requestAnimationFrame(() => {
+          const delay = Date.now() / 1000 - m.arrived;
+          document.body.dataset.delay = delay.toFixed(4);
+          delays.push(delay);
+          if (delays.length > 20000) delays.shift();
+        });
         return;
       }
       case "step": {
