@@ -45,6 +45,10 @@ def create_app(session: StationSession, host: str, port: int, station_label: str
                                                                                if port == 80 else set())
     app.mount("/static", StaticFiles(directory=HERE / "static"), name="static")
 
+    @app.exception_handler(HTTPException)
+    async def refused(request: Request, exc: HTTPException):  # every refusal says why in the same field
+        return JSONResponse({"error": exc.detail}, status_code=exc.status_code)
+
     def who(request: Request) -> dict:
         found = sessions.get(request.cookies.get(COOKIE, ""))
         if found is None:

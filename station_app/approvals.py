@@ -54,14 +54,14 @@ class Approvals:
     tests: tuple[Approved, ...]
 
     def get(self, key) -> Approved:
-        """The approved test ``key`` (an int from a form), or BenchError: the operator can start nothing else."""
-        try:
-            index = int(key)
-        except (TypeError, ValueError):
-            raise BenchError(f"test {str(key)[:40]!r}: not one of this station's approved tests") from None
-        if not 0 <= index < len(self.tests):
-            raise BenchError(f"test {index}: not one of this station's approved tests (0-{len(self.tests) - 1})")
-        return self.tests[index]
+        """The approved test ``key`` (its position: an int, or its digits), or BenchError: the operator can
+        start nothing else (a boolean, a float, a path are refused)."""
+        if isinstance(key, str) and key.isascii() and key.isdigit() and len(key) < 10:
+            key = int(key)
+        if isinstance(key, bool) or not isinstance(key, int) or not 0 <= key < len(self.tests):
+            raise BenchError(f"test {str(key)[:40]!r}: not one of this station's approved tests "
+                             f"(0-{len(self.tests) - 1})")
+        return self.tests[key]
 
 
 def load_approvals(path: str | Path, station: StationConfig) -> Approvals:

@@ -108,7 +108,9 @@ class StationSession:
             raise BenchError(f"expected {len(self.station.imus)} DUT serial(s), one per IMU of station {self.station.name}")
         seen = set()
         for imu, serial in zip(self.station.imus, serials):
-            check_serial(serial if isinstance(serial, str) else "", f"the DUT serial of {imu.name}")
+            if not isinstance(serial, str):
+                raise BenchError(f"the DUT serial of {imu.name}: expected text, got {type(serial).__name__}")
+            check_serial(serial, f"the DUT serial of {imu.name}")
             if serial in seen:
                 raise BenchError(f"serial {serial!r} is given to two DUTs")
             seen.add(serial)
@@ -175,10 +177,16 @@ class StationSession:
         finally:
             live.close()
         result = outcome.result
+        if outcome.file_broken:  # HDF5 must not touch that file again in this process (bench/runner.py)
+            found = _result(outcome, None, [f"the run file could not be completed ({result.reason}): its complete "
+                                            f"steps are kept; `bench run --resume {outcome.path}` continues it "
+                                            "once there is room"], [])
+            self.hub.update({"type": "result", "result": found}, phase="done", result=found)
+            return
         names, sign = after_run(result.status, plan.procedure.analyses, test.limits)
         self.hub.update({"type": "phase", "phase": "analysing"}, phase="analysing")
         refused = [o.refused for o in analyse(outcome.path, names)] if names else []
-        done = sign_off(outcome.path, test.limits, user) if sign and not outcome.file_broken else None
+        done = sign_off(outcome.path, test.limits, user) if sign else None
 
         found = _result(outcome, done, [r for r in refused if r], index_run(self.db, outcome.path))
         self.hub.update({"type": "result", "result": found}, phase="done", result=found)

@@ -70,9 +70,16 @@ def test_what_an_operator_may_not_do_is_refused(server):
         ({"test": QUICK, "serials": ["<b>x</b>"]}, 400, "DUT serial of imu1"),
         ({"test": QUICK, "serials": ["A", "B"]}, 400, "expected 1 DUT serial"),
         ({"test": QUICK, "serials": "X"}, 400, "expected 1 DUT serial"),
+        ({"test": True, "serials": ["X"]}, 400, "not one of this station's approved tests"),  # JSON true is not 1
+        ({"test": 1.5, "serials": ["X"]}, 400, "not one of this station's approved tests"),
+        ({"test": 1e308, "serials": ["X"]}, 400, "not one of this station's approved tests"),
+        ({"test": QUICK, "serials": [7]}, 400, "expected text"),
+        ({"test": QUICK, "serials": ["A" * 100000]}, 400, "100000 characters long"),
     ):
         r = client.post("/api/start", body)
         assert r.status_code == code and said in r.json()["error"], (body, r.text)
+    r = client.http.post("/api/start", content=b"{not json", headers={"X-CSRF-Token": client.csrf})
+    assert r.status_code == 400 and r.json()["error"] == "expected a JSON object"
     r = client.http.post("/api/start", json={"test": QUICK, "serials": ["X"]})  # no CSRF token
     assert r.status_code == 403 and "CSRF" in r.json()["error"]
     r = client.post("/api/start", {"test": QUICK, "serials": ["X"]}, headers={"Origin": "http://evil.example"})
