@@ -8,7 +8,8 @@ live web view is one more subscriber. Times are bench time, s.
 
 Order within a run: ``RunOpened`` (from the runner, once the run file
 exists), ``RunStarted``, then per step ``StepStarted``,
-``StepTimes`` (when its measurement window is known), ``TableBlock`` and
+``PromptAnswered`` (a prompt step), ``StepTimes`` (when its measurement
+window is known), ``TableBlock`` and
 ``ImuBlock`` as they are drained, ``LinkStatistics``, ``StepFinished``;
 ``Fault`` if the run ends early; ``RunFinished`` last, always.
 """
@@ -92,6 +93,15 @@ class ImuBlock:
 
 
 @dataclass(frozen=True)
+class PromptAnswered:
+    """The running prompt step was answered: ``by`` whom and where (the
+    operator's own words: "ana at the station screen"), at ``utc``."""
+
+    by: str
+    utc: str
+
+
+@dataclass(frozen=True)
 class LinkStatistics:
     """Link counters of this session's devices so far, {device: {counter: n}}."""
 
@@ -127,8 +137,8 @@ class RunFinished:
     stopped_by: str
 
 
-Event = (RunOpened | RunStarted | StepStarted | StepTimes | TableBlock | ImuBlock | LinkStatistics | StepFinished | Fault
-         | RunFinished)
+Event = (RunOpened | RunStarted | StepStarted | StepTimes | TableBlock | ImuBlock | PromptAnswered | LinkStatistics
+         | StepFinished | Fault | RunFinished)
 Sink = Callable[[Event], None]
 
 

@@ -17,16 +17,18 @@ class OperatorCancelled(BenchError):
 
 
 class Operator(Protocol):
-    def confirm(self, message: str) -> None:
-        """Return once the operator has done what ``message`` asks; raise
-        :class:`OperatorCancelled` if they refuse."""
+    def confirm(self, message: str) -> str | None:
+        """Return once the operator has done what ``message`` asks, saying who
+        answered and where (stored with the prompt step; None: not known);
+        raise :class:`OperatorCancelled` if they refuse."""
 
 
 class AutoOperator:
     """Answers every prompt at once: the simulated bench, or ``--yes`` on hardware."""
 
-    def confirm(self, message: str) -> None:
+    def confirm(self, message: str) -> str:
         log.info("prompt (answered automatically): %s", message)
+        return "answered automatically (a simulated station, or --yes)"
 
 
 class TerminalOperator:
@@ -35,12 +37,13 @@ class TerminalOperator:
     def __init__(self, stream=sys.stdin):
         self.stream = stream
 
-    def confirm(self, message: str) -> None:
+    def confirm(self, message: str) -> str:
         sys.stderr.write(f"\n{message}\nPress Enter when done, or q then Enter to cancel the run: ")
         sys.stderr.flush()
         answer = self.stream.readline()
         if answer == "" or answer.strip().lower() in {"q", "quit", "n", "no"}:
             raise OperatorCancelled(f"the operator cancelled at the prompt: {message}")
+        return "at the terminal"
 
 
 def resolve_serials(config, duts: list[str] | None, ask=None) -> list[str]:

@@ -29,8 +29,8 @@ import h5py
 import numpy as np
 
 from analysis.earth import earth_rate_enu, normal_gravity
-from bench.events import (Event, ImuBlock, LinkStatistics, RunFinished, RunStarted, StepFinished, StepStarted, StepTimes,
-                          TableBlock)
+from bench.events import (Event, ImuBlock, LinkStatistics, PromptAnswered, RunFinished, RunStarted, StepFinished,
+                          StepStarted, StepTimes, TableBlock)
 from bench.plan import Plan, PlanStep
 from common.clock import utc_now
 from common.diskspace import Reserve, available_bytes, megabytes, write_problem
@@ -489,6 +489,9 @@ class RunRecorder:
                 self.step = None if stored else w.begin_step(step, mounts)
                 if self.step is not None:
                     self.step.set(t_start=t)
+            case PromptAnswered(by=by, utc=utc):
+                if self.step is not None:
+                    self.step.set(answered_by=by, answered_utc=utc)
             case StepTimes(record_start=start, record_end=end, settled_at=settled):
                 if self.step is not None:
                     self.step.set(record_start=start, record_end=end, **({} if settled is None else {"settled_at": settled}))

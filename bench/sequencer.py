@@ -24,9 +24,10 @@ import numpy as np
 from analysis.kinematics import wrap_angle
 from bench.assembly import Station
 from bench.operator import Operator, OperatorCancelled
-from bench.events import (EventStream, Fault, ImuBlock, LinkStatistics, RunFinished, RunStarted, StepFinished, StepStarted,
-                          StepTimes, TableBlock)
+from bench.events import (EventStream, Fault, ImuBlock, LinkStatistics, PromptAnswered, RunFinished, RunStarted,
+                          StepFinished, StepStarted, StepTimes, TableBlock)
 from bench.plan import Plan, PlanStep, PositionStep, PromptStep, RateStep, WaitStep
+from common.clock import utc_now
 from common.errors import BenchError, DeviceError, RunWriteError, StepTimeout
 from drivers.features import DescribesFaults
 from drivers.table.protocol import FAULT_FLAGS, AxisFlag, TableStates
@@ -208,9 +209,10 @@ class Sequencer:
             case PromptStep():
                 self.stop.blocking = True
                 try:
-                    self.operator.confirm(step.message)
+                    answered = self.operator.confirm(step.message)
                 finally:
                     self.stop.blocking = False
+                self.events.publish(PromptAnswered(str(answered or ""), utc_now()))
                 self._apply_fixture(step)
             case _:
                 raise TypeError(f"the sequencer cannot run a {type(step).__name__}")

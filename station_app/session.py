@@ -54,7 +54,7 @@ class BrowserOperator:
         self._prompt: str | None = None
         self._answer: tuple[bool, str] | None = None
 
-    def confirm(self, message: str) -> None:
+    def confirm(self, message: str) -> str:
         prompt = secrets.token_hex(4)
         with self._lock:
             self._prompt, self._answer = prompt, None
@@ -72,6 +72,7 @@ class BrowserOperator:
         if not done:
             raise OperatorCancelled(f"{who} cancelled at the prompt: {message}")
         log.info("prompt answered by %s: %s", who, message)
+        return f"{who} at the station screen"
 
     def answer(self, prompt: str, done: bool, who: str) -> None:
         with self._lock:

@@ -3,12 +3,13 @@ was published, and that a subscriber other than the run store cannot stop a run.
 
 import logging
 
+import h5py
 import numpy as np
 import pytest
 
 from bench.assembly import build_station
-from bench.events import (EventStream, Fault, ImuBlock, LinkStatistics, RunFinished, RunOpened, RunStarted, StepFinished, StepStarted,
-                          StepTimes, TableBlock)
+from bench.events import (EventStream, Fault, ImuBlock, LinkStatistics, PromptAnswered, RunFinished, RunOpened, RunStarted,
+                          StepFinished, StepStarted, StepTimes, TableBlock)
 from bench.operator import AutoOperator
 from bench.plan import compile_plan
 from bench.procedure import load_procedure
@@ -41,6 +42,12 @@ def test_the_events_of_a_run_come_in_order_and_the_file_holds_exactly_them(tmp_p
         outcome.run_id, outcome.path, plan, 0)
     assert opened.attrs["status"] == "running" and opened.attrs["steps_planned"] == len(plan.steps)
     assert isinstance(events[1], RunStarted) and events[1].first_step == 0
+    (answered,) = [e for e in events if isinstance(e, PromptAnswered)]
+    assert answered.by.startswith("answered automatically") and answered.utc.endswith("Z")
+    prompt = next(s for s in read_run_info(outcome.path).steps if s.kind == "prompt")
+    with h5py.File(outcome.path) as f:
+        stored = f["steps"][f"{prompt.index:04d}"].attrs
+        assert (stored["answered_by"], stored["answered_utc"]) == (answered.by, answered.utc)
     assert isinstance(events[-1], RunFinished) and events[-1].status == "complete" and events[-1].table_stopped
     assert not any(isinstance(e, Fault) for e in events)
     # per step: started, its measurement window, data, counters, finished; nothing outside a step but the ends

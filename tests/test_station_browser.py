@@ -109,6 +109,14 @@ def test_an_operator_answers_a_prompt_and_a_reconnect_mid_run_shows_the_run_as_i
         # no limits and no analyses in this procedure: nothing was evaluated, and the screen says so
         assert browser.find_element(By.ID, "outcome").text == "NOT EVALUATED"
         assert len(browser.find_elements(By.CSS_SELECTOR, "#steps li.complete")) == 5
+    # who answered the prompt, and when, is in the run file with the step
+    import h5py
+
+    (run,) = (tmp_path / "runs").glob("*.h5")
+    with h5py.File(run) as f:
+        prompt = f["steps"]["0002"].attrs
+        assert prompt["kind"] == "prompt" and prompt["answered_by"] == "local at the station screen"
+        assert str(prompt["answered_utc"]).endswith("Z")
 
 
 @pytest.mark.slow
