@@ -24,14 +24,13 @@ from pathlib import Path
 from bench.assembly import build_station
 from bench.db.live import LiveRows
 from bench.db.sync import index_run
-from bench.operator import OperatorCancelled
+from bench.operator import OperatorCancelled, resolve_serials
 from bench.pipeline import after_run, analyse, sign_off
 from bench.runner import run_plan
 from bench.sequencer import StopRequest
 from bench.station import StationConfig
 from common.clock import PacedClock, utc_now
 from common.errors import BenchError
-from common.names import check_serial
 from station_app.approvals import Approvals
 from station_app.live import Hub, ScreenFeed
 
@@ -107,14 +106,10 @@ class StationSession:
         test = self.approvals.get(key)
         if not isinstance(serials, list) or len(serials) != len(self.station.imus):
             raise BenchError(f"expected {len(self.station.imus)} DUT serial(s), one per IMU of station {self.station.name}")
-        seen = set()
         for imu, serial in zip(self.station.imus, serials):
             if not isinstance(serial, str):
                 raise BenchError(f"the DUT serial of {imu.name}: expected text, got {type(serial).__name__}")
-            check_serial(serial, f"the DUT serial of {imu.name}")
-            if serial in seen:
-                raise BenchError(f"serial {serial!r} is given to two DUTs")
-            seen.add(serial)
+        resolve_serials(self.station, serials)  # the sign-off's serial rules, duplicates included, as for --dut
         with self._lock:
             if self.running:
                 raise Busy("a run is going at this station; one run at a time (abort it, or wait for it to end)")

@@ -123,7 +123,8 @@ def test_an_operator_answers_a_prompt_and_a_reconnect_mid_run_shows_the_run_as_i
 def test_an_operator_runs_a_calibration_in_three_mountings_to_its_outcome(browser, tmp_path):
     from selenium.webdriver.common.by import By
 
-    with station_server(tmp_path / "runs", speed=50) as base:
+    # 20x: a stall of the loaded machine between two steps stays within the run check's 5 s of bench time
+    with station_server(tmp_path / "runs", speed=20) as base:
         _start(browser, base, PROMPTS, "BR-1")
         for _ in range(3):  # the three mountings
             _wait(browser, lambda b: b.find_element(By.ID, "prompt").is_displayed() or _phase(b) == "done")

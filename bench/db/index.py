@@ -85,7 +85,7 @@ def read_entry(path: str | Path, known_sha256: str | None = None, reanalysis: st
                                                          "record_duts", "measurements")}
     sha256 = None if not finished or reanalysis else known_sha256 if known_sha256 and a["status"] == "complete" \
         else file_sha256(path)
-    rows["runs"].append(_run_row(path, a, info.shown_status, run_id, sha256))
+    rows["runs"].append(run_row(path, a, info.shown_status, run_id, sha256))
     problem = too_long("runs", rows["runs"][0])
     if problem:
         raise ValueError(f"{path}: {problem}")
@@ -96,7 +96,7 @@ def read_entry(path: str | Path, known_sha256: str | None = None, reanalysis: st
     return _more_rows(path, info, run_id, rows, reanalysis)
 
 
-def _run_row(path: Path, a: dict, status: str, run_id: str, sha256: str | None) -> dict:
+def run_row(path: Path, a: dict, status: str, run_id: str, sha256: str | None) -> dict:
     """The run's row from its root attributes; one that is missing or of the wrong kind named (ValueError)."""
     try:
         return {

@@ -24,7 +24,6 @@ the step a resumed simulated run executes again unrecorded is not written.
 
 from __future__ import annotations
 
-import math
 import multiprocessing
 import os
 import queue
@@ -86,9 +85,10 @@ class LiveRows:
                     self._step["samples"] += len(samples)
             case StepStarted(step=step, t=t, stored=stored):
                 # a step a resumed simulation executes again, unrecorded: its row is there from before
+                # None: a window not yet known (NULL if the step ends before its table settles)
                 self._step = None if stored else {"step_index": step.index, "kind": step.kind, "name": step.name,
-                                                  "status": "running", "t_start_s": t, "t_end_s": math.nan,
-                                                  "record_start_s": math.nan, "record_end_s": math.nan, "samples": 0}
+                                                  "status": "running", "t_start_s": t, "t_end_s": None,
+                                                  "record_start_s": None, "record_end_s": None, "samples": 0}
             case StepTimes(record_start=start, record_end=end):
                 if self._step is not None:
                     self._step.update(record_start_s=start, record_end_s=end)
@@ -137,8 +137,11 @@ class _Rows:
     def take(self, message) -> None:
         kind = message[0]
         if kind == "opened":
+            from bench.db.index import run_row  # here, in the writer: the run's process imports no database
+
             _, run_id, path, a, duts = message
-            self.run = _run_row(run_id, path, a)
+            # the file's own row as it is at the start; stopped_by: a resumed file still holds its last session's
+            self.run = dict(run_row(Path(path), a, "running", run_id, None), stopped_by="")
             self.duts = [dict(d, run_id=run_id) for d in duts]
         elif self.run is None:  # the run file could not be opened: nothing to follow
             return
@@ -152,18 +155,6 @@ class _Rows:
             _, status, reason, by, ended, completed = message
             self.run.update(status=status, reason=reason, stopped_by=by, ended_utc=ended, steps_completed=completed)
         self.changed = True
-
-
-def _run_row(run_id: str, path: str, a: dict) -> dict:
-    """A running run's row from the root attributes its file holds at the start."""
-    return {
-        "run_id": run_id, "path": path, "status": "running", "file_sha256": None, "reason": "", "stopped_by": "",
-        "mode": str(a["mode"]), "station_name": str(a["station_name"]), "station_sha256": str(a["station_sha256"]),
-        "procedure_name": str(a["procedure_name"]), "procedure_sha256": str(a["procedure_sha256"]),
-        "operator": str(a.get("operator", "")), "software_version": str(a["software_version"]),
-        "seed": None if a.get("seed") is None else str(a["seed"]), "started_utc": str(a.get("started_utc") or ""),
-        "ended_utc": None, "steps_planned": int(a["steps_planned"]), "steps_completed": int(a["steps_completed"]),
-    }
 
 
 def _writer(parent: int, messages, connected, option: str | None, folder: str) -> None:
@@ -228,31 +219,17 @@ def _open(target):
 
 
 def _write(engine, rows: _Rows) -> None:
-    """Write the run's news (or only the heartbeat) in one transaction."""
-    from bench.db import schema as s
-    from bench.db.index import dialect_insert
+    """Write the run's news (or only the heartbeat) in one transaction, as upserts
+    (:func:`bench.db.index.write_entry`: the run's, its DUTs' and its steps' rows)."""
+    from bench.db.index import Entry, write_entry
 
     run = dict(rows.run, heard_utc=utc_text(datetime.now(timezone.utc)))
     if not run["started_utc"]:  # opened, not yet started: the file's creation is the best time there is
         run["started_utc"] = run["heard_utc"]
+    found = {name: [] for name in ("analyses", "parameters", "records", "record_duts", "measurements")}
+    found.update(runs=[run], run_duts=rows.duts if rows.changed else [],
+                 steps=list(rows.steps.values()) if rows.changed else [])
     with engine.begin() as connection:
-        if rows.changed:
-            batches = (("runs", [run]), ("run_duts", rows.duts), ("steps", list(rows.steps.values())))
-        else:
-            batches = (("runs", [run]),)
-        for name, batch in batches:
-            if not batch:
-                continue
-            table = s.metadata.tables[name]
-            statement = dialect_insert(connection, table)
-            keys = [c.name for c in table.primary_key.columns]
-            statement = statement.on_conflict_do_update(
-                index_elements=keys, set_={c: statement.excluded[c] for c in batch[0] if c not in keys})
-            connection.execute(statement, [_finite(r) for r in batch])
+        write_entry(connection, Entry(run["run_id"], found))
     rows.steps.clear()
     rows.changed = False
-
-
-def _finite(row: dict) -> dict:
-    """NaN (a window never known) as the database's NULL."""
-    return {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in row.items()}
