@@ -54,7 +54,7 @@ FORCE_EXCITATION = 0.1 * STANDARD_GRAVITY  # m/s^2
 CONSTANT_EXCITATION = 1.0  # one equation's worth, for a bias
 _AXES = "xyz"
 _FIELDS = ("matrix", "bias", "g_sensitivity")
-_NUISANCE = "bias_offset"  # per-session bias offsets: in the fit, never a published parameter
+NUISANCE = "bias_offset"  # per-session bias offsets: in the fit, never a published parameter
 
 
 @dataclass(frozen=True)
@@ -105,7 +105,10 @@ class TriadCalibration:
 
 
 @dataclass(frozen=True, eq=False)
-class _Term:
+class Term:
+    """One parameter of a row's design: where it goes in :class:`TriadCalibration`
+    (``field``, ``index``), its column, its name and the value it keeps when not estimated."""
+
     field: str
     index: tuple[int, ...]
     column: DesignColumn
@@ -123,7 +126,7 @@ def _check(*arrays: np.ndarray) -> int:
     return n
 
 
-def _names(sensor: str, field: str, i: int, j: int | None) -> tuple[str, str]:
+def parameter_names(sensor: str, field: str, i: int, j: int | None) -> tuple[str, str]:
     a, b = _AXES[i], None if j is None else _AXES[j]
     if field == "bias":
         return f"{sensor}.bias.{a}", f"{sensor} {a} bias"
@@ -133,8 +136,8 @@ def _names(sensor: str, field: str, i: int, j: int | None) -> tuple[str, str]:
     return f"gyro.g_sensitivity.{a}" + ("" if i == j else b), f"gyro g-sensitivity {a}{b}"
 
 
-def _term(sensor: str, field: str, i: int, j: int | None, values: np.ndarray, assumed: float) -> _Term:
-    name, label = _names(sensor, field, i, j)
+def _term(sensor: str, field: str, i: int, j: int | None, values: np.ndarray, assumed: float) -> Term:
+    name, label = parameter_names(sensor, field, i, j)
     if field == "bias":
         column = DesignColumn(values, CONSTANT_EXCITATION, label)
     elif field == "matrix" and sensor == "gyro":
@@ -143,10 +146,10 @@ def _term(sensor: str, field: str, i: int, j: int | None, values: np.ndarray, as
     else:
         text = f"gravity is never turned through {_AXES[j]}"
         column = DesignColumn(values, FORCE_EXCITATION, label, text, text)
-    return _Term(field, (i,) if j is None else (i, j), column, name, assumed)
+    return Term(field, (i,) if j is None else (i, j), column, name, assumed)
 
 
-def _offsets(sensor: str, i: int, session: np.ndarray | None) -> list[_Term]:
+def _offsets(sensor: str, i: int, session: np.ndarray | None) -> list[Term]:
     """Row i's bias offsets of every session but the last (see the module doc)."""
     if session is None:
         return []
@@ -154,17 +157,17 @@ def _offsets(sensor: str, i: int, session: np.ndarray | None) -> list[_Term]:
     for k, s in enumerate(np.unique(session)[:-1]):
         label = f"{sensor} {_AXES[i]} bias offset of session {s}"
         column = DesignColumn((session == s).astype(float), CONSTANT_EXCITATION, label)
-        terms.append(_Term(_NUISANCE, (k, i), column, f"{sensor}.bias_offset.{s}.{_AXES[i]}", 0.0))
+        terms.append(Term(NUISANCE, (k, i), column, f"{sensor}.bias_offset.{s}.{_AXES[i]}", 0.0))
     return terms
 
 
-def _accel_rows(force: np.ndarray, session: np.ndarray | None = None) -> list[list[_Term]]:
+def accel_rows(force: np.ndarray, session: np.ndarray | None = None) -> list[list[Term]]:
     ones = np.ones(len(force))
     return [[_term("accel", "matrix", i, j, force[:, j], float(i == j)) for j in range(3)]
             + [_term("accel", "bias", i, None, ones, 0.0)] + _offsets("accel", i, session) for i in range(3)]
 
 
-def _gyro_rows(omega, force, full_g: bool, matrix=None, g_sensitivity=None, session=None) -> list[list[_Term]]:
+def gyro_rows(omega, force, full_g: bool, matrix=None, g_sensitivity=None, session=None) -> list[list[Term]]:
     """Rows of ``gyro = K omega + b + G force``; K (or G) given is left out of the design."""
     ones = np.ones(len(force))
     rows = []
@@ -178,14 +181,14 @@ def _gyro_rows(omega, force, full_g: bool, matrix=None, g_sensitivity=None, sess
     return rows
 
 
-def _screen(sensor: str, rows: list[list[_Term]], n: int) -> tuple[list[list[_Term]], list[NotEstimated]]:
+def _screen(sensor: str, rows: list[list[Term]], n: int) -> tuple[list[list[Term]], list[NotEstimated]]:
     """The terms each row can determine, and the others with their reasons."""
     kept, dropped = [], []
     for row in rows:
         reasons = undetermined([t.column for t in row])
         kept.append([t for k, t in enumerate(row) if k not in reasons])
         dropped += [NotEstimated(t.name, t.column.label, t.field, t.index, t.assumed, reasons[k])
-                    for k, t in enumerate(row) if k in reasons and t.field != _NUISANCE]
+                    for k, t in enumerate(row) if k in reasons and t.field != NUISANCE]
         if len(kept[-1]) >= n:
             raise ValueError(f"{n} steps cannot determine the {len(kept[-1])} parameters of a {sensor} row")
     if not any(kept):
@@ -198,12 +201,12 @@ def _screen(sensor: str, rows: list[list[_Term]], n: int) -> tuple[list[list[_Te
 def accelerometer_not_estimated(force_ref: np.ndarray) -> tuple[NotEstimated, ...]:
     """What :func:`fit_accelerometer` would leave not estimated, from the static
     steps' reference specific force (n, 3) alone; ValueError where it refuses."""
-    return tuple(_screen("accel", _accel_rows(force_ref), len(force_ref))[1])
+    return tuple(_screen("accel", accel_rows(force_ref), len(force_ref))[1])
 
 
 def gyro_not_estimated(omega_ref: np.ndarray, force_ref: np.ndarray, full_g: bool = False) -> tuple[NotEstimated, ...]:
     """What :func:`fit_gyro` would leave not estimated, from the steps' reference inputs alone."""
-    return tuple(_screen("gyro", _gyro_rows(omega_ref, force_ref, full_g), len(force_ref))[1])
+    return tuple(_screen("gyro", gyro_rows(omega_ref, force_ref, full_g), len(force_ref))[1])
 
 
 @dataclass(frozen=True, eq=False)
@@ -218,7 +221,7 @@ class RowDesign:
     design: np.ndarray
 
 
-def _designs(sensor: str, rows: list[list[_Term]], n: int) -> tuple[tuple[RowDesign, ...], tuple[NotEstimated, ...]]:
+def _designs(sensor: str, rows: list[list[Term]], n: int) -> tuple[tuple[RowDesign, ...], tuple[NotEstimated, ...]]:
     kept, dropped = _screen(sensor, rows, n)
     return tuple(RowDesign(i, tuple(t.name for t in row), np.column_stack([t.column.values for t in row]))
                  for i, row in enumerate(kept) if row), tuple(dropped)
@@ -227,17 +230,17 @@ def _designs(sensor: str, rows: list[list[_Term]], n: int) -> tuple[tuple[RowDes
 def accelerometer_design(force_ref: np.ndarray) -> tuple[tuple[RowDesign, ...], tuple[NotEstimated, ...]]:
     """The rows :func:`fit_accelerometer` will solve for static steps of reference specific
     force ``force_ref`` (n, 3), and what it will leave not estimated; before anything is measured."""
-    return _designs("accel", _accel_rows(force_ref), len(force_ref))
+    return _designs("accel", accel_rows(force_ref), len(force_ref))
 
 
 def gyro_design(omega_ref: np.ndarray, force_ref: np.ndarray, full_g: bool = False
                 ) -> tuple[tuple[RowDesign, ...], tuple[NotEstimated, ...]]:
     """The rows :func:`fit_gyro` will solve for steps of reference rate ``omega_ref`` and specific
     force ``force_ref`` (n, 3 each), and what it will leave not estimated."""
-    return _designs("gyro", _gyro_rows(omega_ref, force_ref, full_g), len(force_ref))
+    return _designs("gyro", gyro_rows(omega_ref, force_ref, full_g), len(force_ref))
 
 
-def solve_rows(sensor: str, rows: list[list[_Term]], targets: list[np.ndarray], time: np.ndarray):
+def solve_rows(sensor: str, rows: list[list[Term]], targets: list[np.ndarray], time: np.ndarray):
     """Screen the rows' terms and fit the determined ones of every row by
     :func:`analysis.least_squares.fit_ar1` (the others at their assumed values,
     moved to the target side): ``(kept terms per row, NotEstimated list, the
@@ -252,7 +255,7 @@ def solve_rows(sensor: str, rows: list[list[_Term]], targets: list[np.ndarray], 
     return kept, dropped, fit_rows, fit_ar1(designs, ys, time)
 
 
-def _fit_rows(sensor: str, rows: list[list[_Term]], targets: list[np.ndarray], time: np.ndarray,
+def _fit_rows(sensor: str, rows: list[list[Term]], targets: list[np.ndarray], time: np.ndarray,
               matrix0: np.ndarray, g0: np.ndarray | None, session: np.ndarray | None = None) -> TriadCalibration:
     """Screen, fit the determined terms of every row (the others at their assumed
     values, moved to the target side) and collect the triad."""
@@ -261,11 +264,11 @@ def _fit_rows(sensor: str, rows: list[list[_Term]], targets: list[np.ndarray], t
     sessions = () if session is None else tuple(int(s) for s in np.unique(session))
     n_offsets = max(len(sessions) - 1, 0)
     values = {"matrix": np.array(matrix0, dtype=float), "bias": np.zeros(3),
-              "g_sensitivity": None if g0 is None else np.array(g0, dtype=float), _NUISANCE: np.zeros((n_offsets, 3))}
+              "g_sensitivity": None if g0 is None else np.array(g0, dtype=float), NUISANCE: np.zeros((n_offsets, 3))}
     # NaN (null in calibration.json) for every element not fitted: not estimated, or not in the model at all
     # (the off-diagonal g-sensitivity of the diagonal model is an assumption, not a zero known exactly)
     sigmas = {f: (np.full(3 if f == "bias" else (3, 3), np.nan) if f in fitted else None) for f in _FIELDS}
-    sigmas[_NUISANCE] = np.full((n_offsets, 3), np.nan)
+    sigmas[NUISANCE] = np.full((n_offsets, 3), np.nan)
     residual_sigma = np.full(3, np.nan)
     for i, r in zip(fit_rows, fit.rows):
         for t, beta, std in zip(kept[i], r.beta, r.std):
@@ -276,12 +279,12 @@ def _fit_rows(sensor: str, rows: list[list[_Term]], targets: list[np.ndarray], t
         g_sensitivity=values["g_sensitivity"], g_sensitivity_sigma=sigmas["g_sensitivity"],
         parameters=tuple(tuple(t.name for t in kept[i]) for i in fit_rows), covariances=tuple(r.covariance for r in fit.rows),
         residual_sigma=residual_sigma, tau=fit.tau, n_equations=fit.n, not_estimated=tuple(dropped),
-        bias_offset=values[_NUISANCE] if n_offsets else None, bias_offset_sigma=sigmas[_NUISANCE] if n_offsets else None,
+        bias_offset=values[NUISANCE] if n_offsets else None, bias_offset_sigma=sigmas[NUISANCE] if n_offsets else None,
         sessions=sessions,
     )
 
 
-def _sessions(session, n: int) -> np.ndarray | None:
+def session_array(session, n: int) -> np.ndarray | None:
     """``session`` as an integer array, None when every step is in one session."""
     if session is None:
         return None
@@ -295,8 +298,8 @@ def fit_accelerometer(force_ref: np.ndarray, accel: np.ndarray, time: np.ndarray
     """K and b of ``accel = K force_ref + b`` from static steps (n, 3) each;
     ``session`` (n,) integers for a resumed run (see the module doc)."""
     n = _check(force_ref, accel, time)
-    session = _sessions(session, n)
-    return _fit_rows("accel", _accel_rows(force_ref, session), [accel[:, i] for i in range(3)], time, np.eye(3), None,
+    session = session_array(session, n)
+    return _fit_rows("accel", accel_rows(force_ref, session), [accel[:, i] for i in range(3)], time, np.eye(3), None,
                      session)
 
 
@@ -307,7 +310,7 @@ def fit_gyro_static(omega_ref, force_ref, gyro, time, matrix=None, full_g: bool 
     _check(omega_ref, force_ref, gyro, time)
     k = np.eye(3) if matrix is None else np.asarray(matrix, dtype=float)
     y = gyro - omega_ref @ k.T
-    return _fit_rows("gyro", _gyro_rows(omega_ref, force_ref, full_g, matrix=k), [y[:, i] for i in range(3)], time, k,
+    return _fit_rows("gyro", gyro_rows(omega_ref, force_ref, full_g, matrix=k), [y[:, i] for i in range(3)], time, k,
                      np.zeros((3, 3)))
 
 
@@ -316,7 +319,7 @@ def fit_gyro_dynamic(omega_ref, force_ref, gyro, time, g_sensitivity=None) -> Tr
     _check(omega_ref, force_ref, gyro, time)
     g = np.zeros((3, 3)) if g_sensitivity is None else np.asarray(g_sensitivity, dtype=float)
     y = gyro - force_ref @ g.T
-    return _fit_rows("gyro", _gyro_rows(omega_ref, force_ref, False, g_sensitivity=g), [y[:, i] for i in range(3)], time,
+    return _fit_rows("gyro", gyro_rows(omega_ref, force_ref, False, g_sensitivity=g), [y[:, i] for i in range(3)], time,
                      np.eye(3), g)
 
 
@@ -325,6 +328,6 @@ def fit_gyro(omega_ref, force_ref, gyro, time, full_g: bool = False, session=Non
     rate steps together (rows of all steps stacked); ``session`` as in
     :func:`fit_accelerometer`."""
     n = _check(omega_ref, force_ref, gyro, time)
-    session = _sessions(session, n)
-    return _fit_rows("gyro", _gyro_rows(omega_ref, force_ref, full_g, session=session), [gyro[:, i] for i in range(3)],
+    session = session_array(session, n)
+    return _fit_rows("gyro", gyro_rows(omega_ref, force_ref, full_g, session=session), [gyro[:, i] for i in range(3)],
                      time, np.eye(3), np.zeros((3, 3)), session)

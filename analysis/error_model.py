@@ -14,8 +14,11 @@ correlation time) and ``n`` white noise with a one-sided, continuous-time
 density. With :class:`ThermalErrors`, ``K`` and ``b`` of each triad are
 polynomials of the sensor's internal temperature ``T`` (degC) about a
 reference ``T0``: ``K(T) = K + sum_j C_j (T - T0)^j``, ``b(T) = b + sum_j
-c_j (T - T0)^j``, j = 1..3 (PX4's thermal calibration uses the same form). The simulator applies the model forward; compensation applies the
-inverse (:func:`compensate`).
+c_j (T - T0)^j``, j = 1..3 (PX4's thermal calibration uses the same form).
+With :class:`ScaleFactorNonlinearity`, each sensor's output departs from a
+straight line in its own linear response (asymmetry and nonlinearity, IEEE
+Std 952 / 1293). The simulator applies the model forward; compensation applies
+the inverse of its linear part (:func:`compensate`).
 
 Noise-density convention
 ------------------------
@@ -122,6 +125,35 @@ class ThermalErrors:
 
 
 @dataclass(frozen=True, eq=False)
+class ScaleFactorNonlinearity:
+    """How one triad's outputs depart from a straight line in their input.
+
+    Sensor axis i turns its linear response ``s = (K x)_i`` (``x`` the rate or
+    specific force, SI) into ``s + asymmetry_i / 2 |s| + quadratic_i s^2 / F +
+    cubic_i s^3 / F^2`` with ``F = full_scale`` (SI): its scale factor is
+    ``(1 +- asymmetry_i / 2) K_ii`` for positive and negative inputs (IEEE Std
+    952-1997 and 1293-2018 define asymmetry as their difference over their mean),
+    and ``quadratic_i`` and ``cubic_i`` are the output's relative departures
+    at full scale. All dimensionless, per axis."""
+
+    full_scale: float
+    asymmetry: np.ndarray = field(default_factory=lambda: _vec(0))
+    quadratic: np.ndarray = field(default_factory=lambda: _vec(0))
+    cubic: np.ndarray = field(default_factory=lambda: _vec(0))
+
+    def __post_init__(self):
+        if not (math.isfinite(self.full_scale) and self.full_scale > 0):
+            raise ValueError("full_scale must be positive")
+        for name in ("asymmetry", "quadratic", "cubic"):
+            object.__setattr__(self, name, _vec(getattr(self, name)))
+
+    def apply(self, linear: np.ndarray) -> np.ndarray:
+        """The outputs (N, 3) of linear responses ``linear`` (N, 3)."""
+        x = linear / self.full_scale
+        return linear + self.full_scale * (0.5 * self.asymmetry * np.abs(x) + self.quadratic * x**2 + self.cubic * x**3)
+
+
+@dataclass(frozen=True, eq=False)
 class ImuErrorModel:
     """Deterministic and stochastic errors of one IMU (body frame, SI)."""
 
@@ -133,6 +165,8 @@ class ImuErrorModel:
     accel_stochastic: Stochastic = field(default_factory=Stochastic)
     gyro_stochastic: Stochastic = field(default_factory=Stochastic)
     thermal: ThermalErrors | None = None
+    accel_nonlinearity: ScaleFactorNonlinearity | None = None
+    gyro_nonlinearity: ScaleFactorNonlinearity | None = None
 
     def __post_init__(self):
         for name in ("accel_matrix", "gyro_matrix", "g_sensitivity"):
@@ -148,13 +182,18 @@ class ImuErrorModel:
         m/s^2; both body frame; ``temperature`` (N,) the sensor's, degC (used
         with :attr:`thermal`). Returns ``(gyro, accel)`` outputs, (N, 3) each.
         """
-        gyro = omega @ self.gyro_matrix.T + specific_force @ self.g_sensitivity.T + self.gyro_bias
-        accel = specific_force @ self.accel_matrix.T + self.accel_bias
+        gyro, accel = omega @ self.gyro_matrix.T, specific_force @ self.accel_matrix.T
+        bias_g, bias_a = self.gyro_bias, self.accel_bias
         if self.thermal is not None and temperature is not None:
             dka, dba, dkg, dbg = self.thermal.changes(temperature)
-            accel = accel + np.einsum("nij,nj->ni", dka, specific_force) + dba
-            gyro = gyro + np.einsum("nij,nj->ni", dkg, omega) + dbg
-        return gyro, accel
+            accel = accel + np.einsum("nij,nj->ni", dka, specific_force)
+            gyro = gyro + np.einsum("nij,nj->ni", dkg, omega)
+            bias_a, bias_g = bias_a + dba, bias_g + dbg
+        if self.accel_nonlinearity is not None:
+            accel = self.accel_nonlinearity.apply(accel)
+        if self.gyro_nonlinearity is not None:
+            gyro = self.gyro_nonlinearity.apply(gyro)
+        return gyro + specific_force @ self.g_sensitivity.T + bias_g, accel + bias_a
 
 
 def compensate(model: ImuErrorModel, gyro: np.ndarray, accel: np.ndarray,

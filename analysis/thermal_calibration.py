@@ -43,7 +43,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.special import chdtri
 
-from analysis.calibration import _NUISANCE, NotEstimated, TriadCalibration, _accel_rows, _gyro_rows, _names, _sessions, _Term, solve_rows
+from analysis.calibration import (NUISANCE, NotEstimated, Term, TriadCalibration, accel_rows, gyro_rows, parameter_names,
+                                  session_array, solve_rows)
 from analysis.deterministic import STATIC, Calibration, NotEnoughData, Residuals, StepMeans, compensated_residuals, static_steps
 from analysis.error_model import ImuErrorModel, ThermalErrors, compensate
 from analysis.identifiability import DesignColumn
@@ -145,7 +146,7 @@ class ThermalCalibration:
         return Calibration(base(self.accelerometer), base(self.gyroscope), self.n_static, self.n_dynamic)
 
 
-def _expand(rows: list[list[_Term]], u: np.ndarray, order: int) -> list[list[_Term]]:
+def _expand(rows: list[list[Term]], u: np.ndarray, order: int) -> list[list[Term]]:
     """Each K and b term of each row repeated for the powers 1..order of the scaled
     temperature ``u``; the others (G, session offsets) as they are."""
     reason = "the steps' DUT temperatures do not vary enough to determine it"
@@ -156,23 +157,23 @@ def _expand(rows: list[list[_Term]], u: np.ndarray, order: int) -> list[list[_Te
             if t.field not in _THERMAL_FIELDS:
                 terms.append(t)
                 continue
-            terms.append(_Term(t.field, (0, *t.index), t.column, t.name, t.assumed))
+            terms.append(Term(t.field, (0, *t.index), t.column, t.name, t.assumed))
             for j in range(1, order + 1):
                 label = f"{t.column.label} (T - T0)^{j} coefficient"
                 column = DesignColumn(t.column.values * u ** j, t.column.minimum, label, reason, reason)
-                terms.append(_Term(t.field, (j, *t.index), column, f"{t.name}.temp{j}", 0.0))
+                terms.append(Term(t.field, (j, *t.index), column, f"{t.name}.temp{j}", 0.0))
         out.append(terms)
     return out
 
 
-def _power(t: _Term) -> int:
+def _power(t: Term) -> int:
     return t.index[0] if t.field in _THERMAL_FIELDS else 0
 
 
 def _triad(sensor: str, rows, targets, time, u, scale: float, order: int, n_offsets: int) -> ThermalTriad:
     kept, dropped, fit_rows, fit = solve_rows(sensor, _expand(rows, u, order), targets, time)
     values = {"matrix": np.zeros((order + 1, 3, 3)), "bias": np.zeros((order + 1, 3)),
-              "g_sensitivity": np.zeros((3, 3)), _NUISANCE: np.zeros((n_offsets, 3))}
+              "g_sensitivity": np.zeros((3, 3)), NUISANCE: np.zeros((n_offsets, 3))}
     values["matrix"][0] = np.eye(3)
     sigmas = {k: np.full(v.shape, np.nan) for k, v in values.items()}
     covariances, residual_sigma, statistic, dof = [], np.full(3, np.nan), 0.0, 0
@@ -192,7 +193,7 @@ def _triad(sensor: str, rows, targets, time, u, scale: float, order: int, n_offs
         g_sensitivity_sigma=sigmas["g_sensitivity"] if sensor == "gyro" else None,
         parameters=tuple(tuple(t.name for t in kept[i]) for i in fit_rows), covariances=tuple(covariances),
         residual_sigma=residual_sigma, tau=fit.tau, n_equations=fit.n, not_estimated=tuple(dropped),
-        bias_offset=values[_NUISANCE] if n_offsets else None, bias_offset_sigma=sigmas[_NUISANCE] if n_offsets else None,
+        bias_offset=values[NUISANCE] if n_offsets else None, bias_offset_sigma=sigmas[NUISANCE] if n_offsets else None,
         top_order_test=(statistic, dof))
 
 
@@ -215,8 +216,8 @@ def _padded(triad: ThermalTriad, order: int, why: str) -> ThermalTriad:
 
 def _base_terms(sensor: str):
     """(name, label, field, index) of the triad's K and b elements."""
-    return [(*_names(sensor, "matrix", i, j), "matrix", (i, j)) for i in range(3) for j in range(3)] + \
-           [(*_names(sensor, "bias", i, None), "bias", (i,)) for i in range(3)]
+    return [(*parameter_names(sensor, "matrix", i, j), "matrix", (i, j)) for i in range(3) for j in range(3)] + \
+           [(*parameter_names(sensor, "bias", i, None), "bias", (i,)) for i in range(3)]
 
 
 def _choose(fit_order, highest: int, order: int | None) -> ThermalTriad:
@@ -269,12 +270,12 @@ def calibrate_over_temperature(steps: list[StepMeans], order: int | None = None,
                                            ("omega_ref", "force_ref", "gyro", "accel", "time"))
         dt = np.array([s.temperature for s in chosen]) - t0
         scale = float(np.max(np.abs(dt))) or 1.0
-        session = _sessions([s.session for s in chosen], len(chosen))
+        session = session_array([s.session for s in chosen], len(chosen))
         n_offsets = 0 if session is None else len(np.unique(session)) - 1
         if sensor == "accel":
-            rows, targets = _accel_rows(force, session), [accel[:, i] for i in range(3)]
+            rows, targets = accel_rows(force, session), [accel[:, i] for i in range(3)]
         else:
-            rows, targets = _gyro_rows(omega, force, full_g, session=session), [gyro[:, i] for i in range(3)]
+            rows, targets = gyro_rows(omega, force, full_g, session=session), [gyro[:, i] for i in range(3)]
         highest = min(MAX_ORDER, distinct_temperatures(dt) - 1)
         try:
             results.append(_choose(lambda k: _triad(sensor, rows, targets, time, dt / scale, scale, k, n_offsets), highest, order))
@@ -288,3 +289,20 @@ def thermal_residuals(calibration: ThermalCalibration, steps: list[StepMeans]) -
     """RMS over the steps of (output - reference) before and after compensation at each step's temperature."""
     g, a = (np.array([getattr(s, k) for s in steps]) for k in ("gyro", "accel"))
     return compensated_residuals(steps, *calibration.compensate(g, a, np.array([s.temperature for s in steps])))
+
+
+def at_reference_steps(calibration: ThermalCalibration, steps: list[StepMeans]) -> list[StepMeans]:
+    """The steps' mean outputs moved to the reference temperature by the fitted
+    model, ``y - (K(T) - K(T0)) x - (b(T) - b(T0))`` per triad, so that what
+    does not move with temperature (the scale factors' asymmetry and
+    nonlinearity, :mod:`analysis.scale_factor_linearity`) can be fitted on
+    them as at one temperature (the coefficients' own uncertainty is left out)."""
+    dt = np.array([s.temperature for s in steps]) - calibration.reference
+    ka, ba = calibration.accelerometer.at(dt)
+    kg, bg = calibration.gyroscope.at(dt)
+    out = []
+    for k, s in enumerate(steps):
+        accel = s.accel - (ka[k] - calibration.accelerometer.matrix[0]) @ s.force_ref - (ba[k] - calibration.accelerometer.bias[0])
+        gyro = s.gyro - (kg[k] - calibration.gyroscope.matrix[0]) @ s.omega_ref - (bg[k] - calibration.gyroscope.bias[0])
+        out.append(replace(s, accel=accel, gyro=gyro))
+    return out

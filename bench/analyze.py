@@ -22,13 +22,14 @@ from analysis.deterministic import (DYNAMIC, STATIC, Calibration, Residuals, Ste
 from analysis.earth import Site
 from analysis.kinematics import AxisChain
 from analysis.reference import StepReference, body_inputs, step_reference
-from analysis.thermal_calibration import calibrate_over_temperature, thermal_residuals
+from analysis.scale_factor_linearity import fit_linearity
+from analysis.thermal_calibration import at_reference_steps, calibrate_over_temperature, thermal_residuals
 from bench import __version__
 from bench.progress import Phases
 from bench.runstore import RunReader, dut_serials, is_being_written, read_run_info, require_intact, run_folder, write_analysis
 from common.errors import RunFileError
 from common.names import safe_filename
-from reports.calibration_file import calibration_document, thermal_document, write_calibration
+from reports.calibration_file import calibration_document, thermal_document, with_linearity, write_calibration
 
 STATIC_RATE = math.radians(1e-3)  # rad/s: a step whose table turns slower than this is static
 
@@ -151,7 +152,7 @@ class DutCalibration:
     residuals: Residuals
     path: Path  # the calibration.json written
     header: Path  # its calibration.h
-    thermal: dict | None = None  # calibration.json's thermal block, for a calibration over temperature
+    document: dict  # calibration.json's
 
 
 def check_complete(path) -> None:
@@ -191,22 +192,32 @@ def analyze_run(path, out_dir=None, full_g: bool = False, progress: Phases | Non
     for imu, steps in run_step_means(path, progress).items():
         progress.phase(f"fitting the calibration of {imu} to {_count(len(steps), 'step')}"
                        + (" over temperature" if over_temperature else ""))
-        if over_temperature:
-            thermal = calibrate_over_temperature(steps, full_g=full_g)
-            cal, res = thermal.at_reference(), thermal_residuals(thermal, steps)
-            doc = thermal_document(thermal, serials[imu], run_id, __version__)
-        else:
-            cal = calibrate(steps, full_g=full_g)
-            res, doc = residuals(cal, steps), calibration_document(cal, serials[imu], run_id, __version__)
-        done.append((imu, steps, cal, res, doc))
+        done.append((imu, steps, *calibration_of(steps, serials[imu], run_id, full_g, over_temperature)))
     results = []
     for imu, steps, cal, res, doc in done:
         progress.phase(f"writing {safe_filename(serials[imu])}/calibration.json and calibration.h")
         # the user's files first: an --out that cannot be written stores nothing in the run's analyses
         json_path, header = write_calibration(out_dir, doc)
         write_analysis(path, "calibration", imu, _analysis_attrs(cal, res, doc), _step_table(steps))
-        results.append(DutCalibration(imu, serials[imu], cal, res, json_path, header, doc.get("thermal")))
+        results.append(DutCalibration(imu, serials[imu], cal, res, json_path, header, doc))
     return results
+
+
+def calibration_of(steps: list[StepMeans], dut: str, run_id: str, full_g: bool = False,
+                   over_temperature: bool = False) -> tuple[Calibration, Residuals, dict]:
+    """The calibration of one IMU's steps (over temperature: at its reference), its
+    residuals and its calibration.json document, the scale factors' asymmetry and
+    nonlinearity included; :class:`NotEnoughData` where the steps cannot determine it."""
+    if over_temperature:
+        thermal = calibrate_over_temperature(steps, full_g=full_g)
+        cal, res = thermal.at_reference(), thermal_residuals(thermal, steps)
+        doc = thermal_document(thermal, dut, run_id, __version__)
+        linearity = fit_linearity(at_reference_steps(thermal, steps), full_g)
+    else:
+        cal = calibrate(steps, full_g=full_g)
+        res, doc = residuals(cal, steps), calibration_document(cal, dut, run_id, __version__)
+        linearity = fit_linearity(steps, full_g)
+    return cal, res, with_linearity(doc, *linearity)
 
 
 def _analysis_attrs(cal: Calibration, res: Residuals, doc: dict) -> dict:

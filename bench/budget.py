@@ -22,7 +22,7 @@ from pathlib import Path
 from analysis.deterministic import NotEnoughData
 from analysis.uncertainty_budget import AxisNoise, NoiseBudget, UncertaintyBudget, predict_calibration, predict_noise, triad_noise
 from bench.coverage import plan_steps
-from bench.plan import Plan, PositionStep, WaitStep
+from bench.plan import Plan, PositionStep, TemperatureStep, WaitStep
 from common.errors import BenchError
 from reports.limits import TUR_WARNING, Limits
 from reports.measurements import GROUPS, display_unit
@@ -106,9 +106,22 @@ def document_noise(path: str | Path) -> ImuNoise:
     return ImuNoise(triads["accel"], triads["gyro"], f"{path} (DUT {doc.get('dut', '?')})", tuple(dict.fromkeys(notes)))
 
 
+def over_temperature(plan: Plan) -> str:
+    """Why the plan's calibration has no budget, being over temperature ('' if at one):
+    bench analyze fits a run at more than one chamber setpoint over temperature
+    (:mod:`analysis.thermal_calibration`), a model the prediction does not cover yet."""
+    setpoints = {s.setpoint for s in plan.steps if isinstance(s, TemperatureStep)}
+    if len(setpoints) < 2:
+        return ""
+    return (f"a calibration over temperature ({len(setpoints)} chamber setpoints): its uncertainty is not predicted "
+            "(the prediction covers a calibration at one temperature)")
+
+
 def plan_budget(plan: Plan, noise: dict[str, ImuNoise | str]) -> dict[str, UncertaintyBudget | str]:
     """{imu: its calibration's budget, or why there is none}."""
     out: dict[str, UncertaintyBudget | str] = {}
+    if why := over_temperature(plan):
+        return {name: why for name in plan_steps(plan)}
     for name, steps in plan_steps(plan).items():
         model = noise.get(name, "no noise model")
         if isinstance(model, str):

@@ -97,7 +97,7 @@ def _print_budget(plan: Plan, noise_path: str | None, limits_path: str | None) -
 
 
 def cmd_design(args) -> int:
-    from bench.budget import budget_table, noise_models
+    from bench.budget import budget_table, noise_models, over_temperature
     from bench.design import Designer, drivers, procedure_text
     from common.files import create_new
     from reports.limits import load_limits
@@ -110,6 +110,8 @@ def cmd_design(args) -> int:
                          "bench plan lists why")
     if "calibration" not in plan.procedure.analyses:
         raise BenchError(f"{args.procedure}: runs no calibration (analyses: [calibration]); there is nothing to design for")
+    if why := over_temperature(plan):
+        raise BenchError(f"{args.procedure}: {why}, so there is nothing to design with")
     limits = load_limits(args.limits)
     noise = noise_models(plan, args.noise)
     missing = [f"{name}: {why}" for name, why in noise.items() if isinstance(why, str)]
@@ -512,7 +514,7 @@ def _print_calibrations(results) -> None:
     from reports.calibration_summary import format_summary
 
     for r in results:
-        print(format_summary(f"calibration of {r.imu} (DUT {r.serial}) -> {r.path}", r.calibration, r.residuals, r.thermal))
+        print(format_summary(f"calibration of {r.imu} (DUT {r.serial}) -> {r.path}", r.calibration, r.residuals, r.document))
         print(f"  C header -> {r.header}")
 
 

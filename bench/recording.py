@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.deterministic import DYNAMIC, StepMeans, calibrate, residuals
+from analysis.deterministic import DYNAMIC, StepMeans
 from analysis.earth import HEIGHT_RANGE, normal_gravity
 from analysis.segmentation import Segment, find_segments
 from common import units as u
@@ -206,10 +206,9 @@ def analyze_recording(path, out_dir=None, latitude_deg=None, height_m=0.0, full_
     segments found and warnings; raises :class:`NotEnoughData` when the
     recording cannot be calibrated. ``progress`` (a
     :class:`bench.progress.Phases`) follows the phases."""
-    from bench import __version__
-    from bench.analyze import DutCalibration
+    from bench.analyze import DutCalibration, calibration_of
     from bench.progress import Phases
-    from reports.calibration_file import calibration_document, write_calibration
+    from reports.calibration_file import write_calibration
 
     progress = progress or Phases.silent()
     check_serial(dut, "DUT serial (--dut)")
@@ -225,12 +224,11 @@ def analyze_recording(path, out_dir=None, latitude_deg=None, height_m=0.0, full_
     if warning:
         report(warning)
     progress.phase(f"fitting the calibration to {len(steps)} segments")
-    cal = calibrate(steps, full_g=full_g)
+    cal, res, doc = calibration_of(steps, dut, f"recording:{Path(path).name}", full_g)
     out = Path(out_dir) if out_dir is not None else Path(path).with_suffix("")
     progress.phase(f"writing {safe_filename(dut)}/calibration.json and calibration.h")
-    doc = calibration_document(cal, dut, f"recording:{Path(path).name}", __version__)
     json_path, header = write_calibration(out, doc)
-    return DutCalibration("imu", dut, cal, residuals(cal, steps), json_path, header)
+    return DutCalibration("imu", dut, cal, res, json_path, header, doc)
 
 
 WRITE_BLOCK = 50_000  # rows written at a time (and counted as done)

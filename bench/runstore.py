@@ -700,6 +700,10 @@ def _write_truth(g: h5py.Group, model, temperature: float) -> None:
         g.attrs.update(thermal_reference_degC=th.reference, thermal_accel_matrix=th.accel_matrix,
                        thermal_accel_bias=th.accel_bias, thermal_gyro_matrix=th.gyro_matrix,
                        thermal_gyro_bias=th.gyro_bias)
+    for triad, shape in (("accel", model.accel_nonlinearity), ("gyro", model.gyro_nonlinearity)):
+        if shape is not None:  # the scale factor's asymmetry and nonlinearity (analysis.error_model.ScaleFactorNonlinearity)
+            g.attrs.update({f"{triad}_linearity_full_scale": shape.full_scale, f"{triad}_linearity_asymmetry": shape.asymmetry,
+                            f"{triad}_linearity_quadratic": shape.quadratic, f"{triad}_linearity_cubic": shape.cubic})
     g.attrs.update(
         accel_matrix=model.accel_matrix, accel_bias=model.accel_bias, gyro_matrix=model.gyro_matrix,
         gyro_bias=model.gyro_bias, g_sensitivity=model.g_sensitivity, temperature_degC=temperature,

@@ -21,7 +21,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from analysis.earth import HEIGHT_RANGE, Site
-from analysis.error_model import ImuErrorModel, Stochastic, ThermalErrors
+from analysis.error_model import ImuErrorModel, ScaleFactorNonlinearity, Stochastic, ThermalErrors
 from analysis.kinematics import AxisChain
 from common import units as u
 from bench.schema import (
@@ -55,6 +55,8 @@ CHAMBER_RANGE = (-100.0, 250.0)  # degC: what thermal chambers for IMU testing r
 MAX_CHAMBER_RATE = 100.0 / 60.0  # degC/s: 100 degC/min, beyond any chamber's air (a thermal-shock rig's)
 MAX_THERMAL_TIME = 86400.0  # s: a time constant of the simulated air or DUT
 MAX_CORRELATION_TIME = 1e6  # s
+MAX_FULL_SCALE_FORCE = 1000 * u.STANDARD_GRAVITY  # m/s^2: a shock accelerometer's range
+MAX_SHAPE = 0.1  # a scale factor's asymmetry or nonlinearity of 10 %: beyond any sensor that is calibrated
 
 
 @dataclass(frozen=True, eq=False)
@@ -443,8 +445,25 @@ def _truth(node: Node) -> tuple[ImuErrorModel, float]:
     gyro_k, gyro_b, g_sens, gyro_s = _triad(node["gyroscope"], u.RATE, u.GYRO_NOISE_DENSITY, gyro=True)
     temperature = read_bounded(node["temperature"], u.TEMPERATURE, *TEMPERATURE_RANGE, "degC") if "temperature" in node else 25.0
     thermal = _thermal(node["thermal"], temperature) if "thermal" in node else None
-    model = ImuErrorModel(accel_k, accel_b, gyro_k, gyro_b, g_sens, accel_s, gyro_s, thermal)
+    linearity = {f"{triad}_nonlinearity": _linearity(node[key]["linearity"], full_scale)
+                 for key, triad, full_scale in (("accelerometer", "accel", (u.ACCELERATION, MAX_FULL_SCALE_FORCE, "g")),
+                                                ("gyroscope", "gyro", (u.RATE, MAX_RATE, "deg/s")))
+                 if "linearity" in node[key]}
+    model = ImuErrorModel(accel_k, accel_b, gyro_k, gyro_b, g_sens, accel_s, gyro_s, thermal, **linearity)
     return model, temperature
+
+
+def _linearity(node: Node, full_scale: tuple[u.Dim, float, str]) -> ScaleFactorNonlinearity:
+    """A simulated triad's scale-factor asymmetry and nonlinearity (docs/station.md):
+    ``full_scale`` and, per axis, ``asymmetry``, ``quadratic``, ``cubic`` (dimensionless)."""
+    node.mapping(["full_scale", "asymmetry", "quadratic", "cubic"], required=["full_scale"])
+    values = {}
+    for key in ("asymmetry", "quadratic", "cubic"):
+        if key in node:
+            values[key] = read_triple(node[key], u.DIMENSIONLESS)
+            if np.any(np.abs(values[key]) > MAX_SHAPE):
+                raise node[key].error(f"expected values of at most {MAX_SHAPE * 1e6:,.0f} ppm in size")
+    return ScaleFactorNonlinearity(_up_to(node["full_scale"], *full_scale), **values)
 
 
 def _thermal(node: Node, temperature: float) -> ThermalErrors:
@@ -477,7 +496,8 @@ def _thermal(node: Node, temperature: float) -> ThermalErrors:
 
 
 def _triad(node: Node, value_dim: u.Dim, density_dim: u.Dim, gyro: bool):
-    fields = ["bias", "scale_factor", "misalignment", "matrix", "bias_instability", "correlation_time", "noise_density", "quantisation"]
+    fields = ["bias", "scale_factor", "misalignment", "matrix", "bias_instability", "correlation_time", "noise_density",
+              "quantisation", "linearity"]
     if gyro:
         fields.append("g_sensitivity")
     node.mapping(fields)

@@ -33,6 +33,21 @@ its assumed value (identity, zero), its sigma is ``null`` and
 estimated is ``null`` as a whole (as version 1 always wrote the gyro K of a
 static-only calibration). ``model``, ``units``, ``not_estimated`` and ``sessions`` are
 additions within version 1: a reader of the earlier files ignores them.
+``linearity`` (an addition within version 1 too) holds each triad's
+scale-factor asymmetry and nonlinearity (:mod:`analysis.scale_factor_linearity`):
+
+```
+"linearity": {"definition",
+              "accelerometer": {"asymmetry", "asymmetry_sigma", "nonlinearity", "nonlinearity_sigma",
+                                "full_scale", "at_input"},
+              "gyroscope": {...}}
+```
+
+three values each (null: not estimated, ``not_estimated`` says why, with
+``field`` ``scale_factor_asymmetry`` or ``scale_factor_nonlinearity``);
+asymmetry and nonlinearity dimensionless (nonlinearity of the full-scale
+output), ``full_scale`` the largest input tested and ``at_input`` the input
+of the largest deviation, SI. The compensation does not use them.
 ``sessions`` is there only for a resumed hardware run: ``bias`` is then the
 last session's and ``bias_offset[k]`` (one row per earlier session) the
 bias of session ``sessions[k]`` minus it (:mod:`analysis.calibration`).
@@ -54,6 +69,7 @@ import numpy as np
 
 from analysis.deterministic import Calibration
 from analysis.error_model import ImuErrorModel, ThermalErrors
+from analysis.scale_factor_linearity import TriadLinearity
 from common import units as u
 from common.files import json_text, write_json_atomic, write_text_atomic
 from common.names import safe_filename
@@ -121,6 +137,23 @@ def thermal_document(cal: ThermalCalibration, dut: str, run_id: str, software_ve
              "assumed": n.assumed, "reason": n.reason}
             for n in triad.not_estimated if n.field in ("matrix", "bias") and n.index[0] > 0]
     return doc | {"version": 2, "thermal": block}
+
+
+LINEARITY_DEFINITION = ("IEEE Std 952-1997 / 1293-2018: asymmetry (SF+ - SF-) / mean, each the least-squares slope about "
+                        "the zero-input output over inputs of one sign; nonlinearity the largest deviation from the "
+                        "least-squares straight line over the inputs tested, of the full-scale output (slope x full_scale)")
+_LINEARITY_FIELDS = ("asymmetry", "asymmetry_sigma", "nonlinearity", "nonlinearity_sigma", "full_scale", "at_input")
+
+
+def with_linearity(doc: dict, accel: TriadLinearity, gyro: TriadLinearity) -> dict:
+    """``doc`` with its ``linearity`` block and the linearity's not-estimated entries (see the module doc)."""
+    block: dict = {"definition": LINEARITY_DEFINITION}
+    added = []
+    for key, triad in (("accelerometer", accel), ("gyroscope", gyro)):
+        block[key] = {f: [None if a is None else float(getattr(a, f)) for a in triad.axes] for f in _LINEARITY_FIELDS}
+        added += [{"parameter": n.name, "label": n.label, "triad": key, "field": n.field, "index": list(n.index),
+                   "assumed": None, "reason": n.reason} for n in triad.not_estimated]
+    return doc | {"linearity": block, "not_estimated": doc["not_estimated"] + added}
 
 
 def session_document(cal: Calibration) -> dict:
@@ -250,7 +283,7 @@ def c_header(doc: dict) -> str:
         symbol[key, "matrix_temp"], symbol[key, "bias_temp"] = f"K_{short}_T", f"B_{short}_T"
     missing = [f" *   {_c_comment(n['label'])}: {prefix}_{symbol[n['triad'], n['field']]}"
                f"{''.join(f'[{i}]' for i in n['index'])} = {n['assumed']:g} assumed: {_c_comment(n['reason'])}"
-               for n in doc.get("not_estimated", [])]
+               for n in doc.get("not_estimated", []) if (n["triad"], n["field"]) in symbol]  # not the linearity's: not in it
     guard = f"{prefix}_CALIBRATION_{crc:08X}_H"
     return "\n".join([
         f"/* IMU calibration of DUT {_c_comment(doc['dut'])}, run {_c_comment(doc['run_id'])}, "

@@ -62,10 +62,33 @@ def summary_rows(cal: Calibration) -> list[tuple[str, str, str]]:
     return out
 
 
-def format_summary(title: str, cal: Calibration, residuals: Residuals | None = None, thermal: dict | None = None) -> str:
-    """The calibration as printed; ``thermal``: the ``thermal`` block of a calibration.json
-    of version 2 (the values printed are then those at its reference temperature)."""
-    rows = summary_rows(cal)
+def linearity_rows(linearity: dict | None, reasons: dict[str, str]) -> list[tuple[str, str, str]]:
+    """Rows as :func:`summary_rows` gives them of calibration.json's ``linearity`` block
+    (``reasons``: {label: why} of what was not estimated), ppm."""
+    rows = []
+    for key, triad, unit, factor in (("accelerometer", "accel", "g", 1 / _G0), ("gyroscope", "gyro", "deg/s", 1 / _D)):
+        block = (linearity or {}).get(key)
+        if block is None:
+            continue
+        for i, ax in enumerate(_AXES):
+            for quantity, label in (("asymmetry", "asymmetry"), ("nonlinearity", "nonlinearity")):
+                name = f"{triad} {ax} scale factor {label}"
+                value, sigma = block[quantity][i], block[f"{quantity}_sigma"][i]
+                if value is None or sigma is None:
+                    rows.append((name, "not estimated", f"({reasons.get(name, 'not determined by these steps')})"))
+                    continue
+                where = f" of full scale ({block['full_scale'][i] * factor:.4g} {unit})" if quantity == "nonlinearity" else ""
+                rows.append((name, _pm(value * 1e6, sigma * 1e6, ".1f"), f"ppm{where}"))
+    return rows
+
+
+def format_summary(title: str, cal: Calibration, residuals: Residuals | None = None, document: dict | None = None) -> str:
+    """The calibration as printed; ``document`` its calibration.json, for the scale factors'
+    asymmetry and nonlinearity and, of a version 2, the temperature it holds the values at."""
+    document = document or {}
+    thermal = document.get("thermal") if document.get("version", 1) >= 2 else None
+    reasons = {n["label"]: n["reason"] for n in document.get("not_estimated", [])}
+    rows = summary_rows(cal) + linearity_rows(document.get("linearity"), reasons)
     width = max(len(r[0]) for r in rows)
     lines = [title, f"  {cal.n_static} static positions, {cal.n_dynamic} rate plateaus; "
              f"error correlation time: accel {_tau(cal.accelerometer.tau)}, gyro {_tau(cal.gyroscope.tau)}"]

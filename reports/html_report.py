@@ -32,7 +32,8 @@ from reports.run_results import RunResults
 
 # the calibration table's groups, shown in the limits' unit for the group, else the group's own display unit
 _TABLE_GROUPS = ("accel.bias", "gyro.bias", "accel.scale_factor", "gyro.scale_factor", "accel.misalignment",
-                 "gyro.misalignment", "gyro.g_sensitivity")
+                 "gyro.misalignment", "gyro.g_sensitivity", "accel.scale_factor_asymmetry", "accel.scale_factor_nonlinearity",
+                 "gyro.scale_factor_asymmetry", "gyro.scale_factor_nonlinearity")
 
 
 def _fmt(x) -> str:
@@ -112,6 +113,21 @@ def _calibration_table(doc: dict, units: dict) -> list[dict]:
             heads.append(f"g-sensitivity ({units['gyro.g_sensitivity'][0]})")
         out.append({"title": key.capitalize(), "heads": heads, "rows": rows,
                     "note": f"K: scale factor on the diagonal in {sf[0]}, misalignments off it in {mis[0]}; ± one standard uncertainty"})
+    linearity = doc.get("linearity")
+    if linearity:
+        rows = []
+        for triad, key in (("accel", "accelerometer"), ("gyro", "gyroscope")):
+            block, asym, nl = linearity[key], units[f"{triad}.scale_factor_asymmetry"], units[f"{triad}.scale_factor_nonlinearity"]
+            scale = ("g", u.STANDARD_GRAVITY) if triad == "accel" else ("deg/s", u.DEGREE)
+            for i, ax in enumerate("xyz"):
+                full = block["full_scale"][i]
+                rows.append([f"{triad} {ax}", _cell(block["asymmetry"][i], block["asymmetry_sigma"][i], asym[1]),
+                             _cell(block["nonlinearity"][i], block["nonlinearity_sigma"][i], nl[1]),
+                             "-" if full is None else f"{full / scale[1]:.4g} {scale[0]}"])
+        out.append({"title": "Scale factor linearity (IEEE Std 952 / 1293)",
+                    "heads": [f"asymmetry ({asym[0]})", f"nonlinearity ({nl[0]} of full scale)", "full scale tested"],
+                    "rows": rows, "note": "asymmetry: (SF+ - SF-) / mean; nonlinearity: the largest deviation from the "
+                                          "least-squares straight line; ± one standard uncertainty; not compensated"})
     return out
 
 

@@ -61,6 +61,14 @@ GROUPS: dict[str, Group] = {
     "gyro.misalignment": Group(u.ANGLE, PAIRS, CALIBRATION, "gyro misalignment, K[i][j]", "mrad"),
     "gyro.g_sensitivity": Group(u.G_SENSITIVITY, AXES, CALIBRATION, "gyro g-sensitivity, G[i][i]", "deg/h/g"),
     "gyro.residual": Group(u.RATE, AXES, CALIBRATION, "RMS gyro error over the steps after compensation", "deg/h", True),
+    "accel.scale_factor_asymmetry": Group(u.DIMENSIONLESS, AXES, CALIBRATION, "accelerometer scale factor asymmetry "
+                                          "(SF+ - SF-) / mean (IEEE 1293)", "ppm"),
+    "accel.scale_factor_nonlinearity": Group(u.DIMENSIONLESS, AXES, CALIBRATION, "accelerometer scale factor nonlinearity, "
+                                             "largest deviation from the straight line, of full scale (IEEE 1293)", "ppm", True),
+    "gyro.scale_factor_asymmetry": Group(u.DIMENSIONLESS, AXES, CALIBRATION, "gyro scale factor asymmetry (SF+ - SF-) / mean "
+                                         "(IEEE 952)", "ppm"),
+    "gyro.scale_factor_nonlinearity": Group(u.DIMENSIONLESS, AXES, CALIBRATION, "gyro scale factor nonlinearity, largest "
+                                            "deviation from the straight line, of full scale (IEEE 952)", "ppm", True),
     "gyro.noise_density": Group(u.GYRO_NOISE_DENSITY, AXES, NOISE, "white rate noise density", "deg/s/sqrt(Hz)", True,
                                 "noise_density"),
     "gyro.angle_random_walk": Group(u.GYRO_NOISE_DENSITY, AXES, NOISE, "angle random walk N (IEEE 952)", "deg/sqrt(h)", True,
@@ -78,8 +86,12 @@ GROUPS: dict[str, Group] = {
     "accel.gauss_markov_tau": Group(u.TIME, AXES, NOISE, "Gauss-Markov correlation time", "s", True, "gm_tau"),
 }
 for _name in ("accel.bias", "accel.scale_factor", "accel.misalignment", "gyro.bias", "gyro.scale_factor",
-              "gyro.misalignment", "gyro.g_sensitivity"):
+              "gyro.misalignment", "gyro.g_sensitivity", "accel.scale_factor_asymmetry", "accel.scale_factor_nonlinearity",
+              "gyro.scale_factor_asymmetry", "gyro.scale_factor_nonlinearity"):
     GROUPS[f"{_name}_sigma"] = _sigma_of(_name, GROUPS[_name].meaning, GROUPS[_name].unit)
+
+
+_LINEARITY = {"scale_factor_asymmetry": "asymmetry", "scale_factor_nonlinearity": "nonlinearity"}  # calibration.json's names
 
 
 def _at(matrix, i: int, j: int | None = None):
@@ -120,7 +132,15 @@ def values_of_calibration(doc: dict, attrs: dict) -> dict[str, Value]:
                         out[name] = (float(np.asarray(residual)[m]), None, "")
                     continue
                 i, j = AXES.index(member[0]), AXES.index(member[-1])
-                if field == "bias":
+                if field in _LINEARITY:
+                    lin = (doc.get("linearity") or {}).get(key)
+                    if lin is None:
+                        note = "not measured: the calibration was stored by a version without it; run bench analyze again"
+                        out[name] = out[f"{group}_sigma.{member}"] = (None, None, reasons.get(name) or note)
+                        continue
+                    q = _LINEARITY[field]
+                    value, sigma = _at(lin.get(q), i), _at(lin.get(f"{q}_sigma"), i)
+                elif field == "bias":
                     value, sigma = _at(t.get("bias"), i), _at(t.get("bias_sigma"), i)
                 elif field == "g_sensitivity":
                     value, sigma = _at(t.get("g_sensitivity"), i, i), _at(t.get("g_sensitivity_sigma"), i, i)

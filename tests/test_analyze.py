@@ -210,7 +210,9 @@ def check_no_z_outputs(folder, out):
     from tests.test_calibration import NOT_Z
 
     doc = json.loads((folder / "calibration.json").read_text())
-    assert {n["parameter"] for n in doc["not_estimated"]} == NOT_Z
+    # and the z gyro's asymmetry and nonlinearity, which need rates about z too
+    assert {n["parameter"] for n in doc["not_estimated"]} == NOT_Z | {"gyro.scale_factor_asymmetry.z",
+                                                                      "gyro.scale_factor_nonlinearity.z"}
     assert {n["reason"] for n in doc["not_estimated"]} == {"no rate plateaus about z"}
     g = doc["gyroscope"]
     assert [row[2] for row in g["matrix_sigma"]] == [None, None, None] and [row[2] for row in g["matrix"]] == [0.0, 0.0, 1.0]

@@ -12,7 +12,8 @@ import pytest
 
 from analysis.deterministic import calibrate, residuals
 from common import units as u
-from reports.calibration_file import calibration_document
+from analysis.scale_factor_linearity import fit_linearity
+from reports.calibration_file import calibration_document, with_linearity
 from reports.limits import load_limits
 from reports.measurements import CALIBRATION, GROUPS, NOISE, values_of_calibration, values_of_noise
 from tests.conftest import ROOT
@@ -37,7 +38,8 @@ def calibration_doc(tmp_path_factory):
     cal = calibrate(steps)
     r = residuals(cal, steps)
     attrs = {"accel_residual_after": r.accel_after, "gyro_residual_after": r.gyro_after}
-    return json.loads(json.dumps(calibration_document(cal, "SN1", "run", "0"))), attrs, truth
+    doc = with_linearity(calibration_document(cal, "SN1", "run", "0"), *fit_linearity(steps))
+    return json.loads(json.dumps(doc)), attrs, truth
 
 
 def test_a_calibration_gives_a_value_for_every_declared_calibration_measurement(calibration_doc):
@@ -72,7 +74,8 @@ def test_a_noise_document_gives_a_value_or_a_reason_for_every_declared_noise_mea
     assert values["gyro.bias_instability.y"][0] is None and "upper bound 2e-06" in values["gyro.bias_instability.y"][2]
 
 
-@pytest.mark.parametrize("path", sorted((ROOT / "reports" / "limits").glob("*.yaml")), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", sorted((ROOT / "reports" / "limits").glob("*.yaml"))
+                         + sorted((ROOT / "tests" / "benchmarks").glob("line-limits*.yaml")), ids=lambda p: p.name)
 def test_shipped_limits_name_declared_measurements_in_units_of_their_dimension(path):
     for limit in load_limits(path).limits:
         group, member = limit.name.rsplit(".", 1)

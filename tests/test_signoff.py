@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import shutil
 import stat
 import subprocess
@@ -391,7 +392,7 @@ def test_who_stopped_a_run_is_stored_and_decides_aborted_or_incomplete(tmp_path)
 def test_a_static_calibration_prints_no_number_for_what_it_did_not_estimate(tmp_path, capsys):
     assert main(["run", str(PROCEDURES / "multiposition.yaml"), "--out", str(tmp_path), "-q", "--seed", "4"]) == 0
     out = capsys.readouterr().out
-    assert "nan" not in out.lower() and "gyro x scale factor                   not estimated" in out
+    assert "nan" not in out.lower() and re.search(r"gyro x scale factor +not estimated", out), out
     assert "g-sensitivity xy" not in out  # not in the diagonal model: neither a value nor a sigma
     (run,) = tmp_path.glob("*.h5")
     doc = json.loads((run.with_suffix("") / "SIM-0001" / "calibration.json").read_text())

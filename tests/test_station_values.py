@@ -5,7 +5,7 @@ import pytest
 
 from bench.station import load_station
 from common.errors import ConfigError
-from tests.conftest import BUILTIN_STATION
+from tests.conftest import BUILTIN_STATION, ROOT
 
 
 def line_of(text: str, fragment: str) -> int:
@@ -72,3 +72,10 @@ def test_station_values_and_names_are_checked(write, old, new, field, message):
 def test_the_builtin_station_is_within_every_range(station):
     assert station.name == "simulated-3axis" and station.imus[0].serial == "SIM-0001"
     assert 9.79 < station.site.gravity < 9.81
+
+
+@pytest.mark.parametrize("path", sorted(p for p in (ROOT / "stations").glob("*.yaml") if not p.name.startswith("approved")),
+                         ids=lambda p: p.name)  # (approved-*.yaml: a station screen's approvals, not a station)
+def test_every_shipped_station_loads(path):
+    station = load_station(path)
+    assert station.imus and station.name

@@ -296,6 +296,11 @@ def test_the_shipped_thermal_procedure_plans_on_the_shipped_chamber_station():
     assert r.returncode == 0, r.stderr
     assert re.search(r"455 steps, estimated duration 8h\d\dm", r.stdout) and "no limit violations" in r.stdout
     assert "chamber to -40 degC" in r.stdout and "chamber to 85 degC" in r.stdout
+    # the uncertainty budget covers a calibration at one temperature: none is printed for this one, and none designed
+    assert "imu1: no prediction: a calibration over temperature (5 chamber setpoints)" in r.stdout
+    r = bench("design", "procedures/thermal.yaml", "--station", "stations/thermal-chamber.yaml",
+              "--limits", "reports/limits/tactical-mems.yaml")
+    assert r.returncode == 2 and "a calibration over temperature (5 chamber setpoints)" in r.stderr, r.stderr
 
 
 @pytest.mark.slow
