@@ -10,7 +10,8 @@ connects mid-run is sent the state first, so it shows the run as it stands.
 feeds it, in the run's thread: samples are decimated for display to one
 point per :data:`DISPLAY_S` of bench time per series (block means; table
 rate in deg/s, gyro in deg/s, accelerometer in m/s^2, each in its sensor's
-frame) and sent every :data:`SEND_EVERY_S` of wall time at most, so that
+frame; table angles as the mean direction, deg in [-180, 180)) and sent every
+:data:`SEND_EVERY_S` of wall time at most, so that
 a 1 kHz IMU costs the page 20 points a second per series, never a thousand;
 a sample waits at most the rest of its bucket and one send interval
 (measured: tests/benchmarks/station_latency.py, docs/station-app.md).
@@ -124,6 +125,9 @@ class ScreenFeed:
             case TableBlock(states=states):
                 if len(states):
                     self._add("table rate", states.time, states.rate * _DEG)
+                    # an angle's bucket mean is circular (a turning axis wraps); shown in [-180, 180) deg
+                    self._add("table angle", states.time, np.hstack([np.cos(states.angle), np.sin(states.angle)]),
+                              circular=True)
             case ImuBlock(imu=imu, samples=samples):
                 if len(samples):
                     self._add(f"{imu} gyro", samples.time, samples.gyro * _DEG)
@@ -146,9 +150,10 @@ class ScreenFeed:
                 self.hub.update({"type": "finished", "status": status, "reason": reason, "table_stopped": stopped},
                                 run_status=status, reason=reason, phase="analysing")
 
-    def _add(self, name: str, times: np.ndarray, values: np.ndarray) -> None:
+    def _add(self, name: str, times: np.ndarray, values: np.ndarray, circular: bool = False) -> None:
         """Block means per DISPLAY_S bucket of bench time; a bucket is sent once the next one begins,
-        stamped with the wall time its first sample reached this process."""
+        stamped with the wall time its first sample reached this process. ``circular``: ``values``
+        are the cosines then the sines of angles, and a bucket's point is its mean direction in deg."""
         now = time.time()
         buckets = np.floor(times / DISPLAY_S).astype(np.int64)
         rows = []
@@ -168,8 +173,11 @@ class ScreenFeed:
         self._sums[name] = current
         if rows:
             self._oldest = min([self._oldest, *(r[3] for r in rows)])
+            means = [r[2] / r[1] for r in rows]
+            if circular:
+                means = [np.degrees(np.arctan2(m[len(m) // 2:], m[:len(m) // 2])) for m in means]
             self._pending.setdefault(name, []).extend(
-                [round((r[0] + 0.5) * DISPLAY_S, 4)] + [round(float(v), 6) for v in r[2] / r[1]] for r in rows)
+                [round((r[0] + 0.5) * DISPLAY_S, 4)] + [round(float(v), 6) for v in m] for r, m in zip(rows, means))
         if time.monotonic() - self._sent >= SEND_EVERY_S:
             self._flush()
 

@@ -9,6 +9,7 @@ import json
 import time
 
 import h5py
+import numpy as np
 import pytest
 
 from bench.cli import main
@@ -53,6 +54,11 @@ def test_a_run_started_at_the_station_is_signed_off_as_bench_run_would(server, c
     assert times == sorted(times) and len(gyro) > 50 and all(len(row) == 4 for row in gyro)
     assert all(abs(b - a - 0.05) < 1e-6 for a, b in zip(times, times[1:]) if b - a < 0.075)
     assert all(m["arrived"] <= time.time() for m in seen if m["type"] == "points")
+    # the table's angles as each bucket's mean direction, in deg within [-180, 180]: the quick calibration's
+    # positions put its inner axis at +-90 deg, and its rate steps turn every axis through the whole circle
+    angles = np.array([row[1:] for m in seen if m["type"] == "points" for row in m["series"].get("table angle", [])])
+    assert angles.shape[1] == 3 and np.all(np.abs(angles) <= 180.0) and len(angles) > 50
+    assert np.any(np.abs(np.abs(angles) - 90.0) < 0.5) and np.ptp(angles) > 300
     # the results database has it, as after bench run
     capsys.readouterr()
     assert main(["db", "history", "ST-QUICK", "--runs", str(out)]) == 0

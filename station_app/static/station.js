@@ -54,9 +54,9 @@
     for (const k of Object.keys(charts)) { charts[k].u.destroy(); delete charts[k]; }
     $("chart-table").replaceChildren(); $("chart-gyro").replaceChildren();
     if (!state.axes) return;
+    chart("table angle", $("chart-table"), "table angle", state.axes, "deg");
     chart("table rate", $("chart-table"), "table rate", state.axes, "deg/s");
-    const imu = state.imus[0];
-    chart(imu + " gyro", $("chart-gyro"), imu + " gyro", ["x", "y", "z"], "deg/s");
+    for (const imu of state.imus) chart(imu + " gyro", $("chart-gyro"), imu + " gyro", ["x", "y", "z"], "deg/s");
   }
 
   const WINDOW = 6000;  // points kept on a chart: 5 min of bench time
