@@ -64,7 +64,17 @@
     for (const [name, rows] of Object.entries(series)) {
       const c = charts[name];
       if (!c) continue;
-      for (const row of rows) { for (let i = 0; i < c.data.length; i++) c.data[i].push(row[i]); }
+      for (const row of rows) {
+        if (name === "table angle" && c.data[0].length) {  // an axis wrapping past +-180 deg: a gap, not a line across
+          const last = c.data.map((col) => col[col.length - 1]);
+          const jump = row.map((v, i) => i > 0 && last[i] != null && Math.abs(v - last[i]) > 180);
+          if (jump.some(Boolean)) {
+            const gap = last.map((v, i) => (i === 0 ? (v + row[0]) / 2 : jump[i] ? null : v));
+            for (let i = 0; i < c.data.length; i++) c.data[i].push(gap[i]);
+          }
+        }
+        for (let i = 0; i < c.data.length; i++) c.data[i].push(row[i]);
+      }
       const extra = c.data[0].length - WINDOW;
       if (extra > 0) c.data.forEach((col) => col.splice(0, extra));
     }
