@@ -167,10 +167,13 @@ def check_complete(path) -> None:
     require_intact(path, "analysed")
 
 
-def setpoints(path) -> list[float]:
-    """The chamber setpoints (degC) of a run's temperature steps, in increasing order (none: a run without a chamber)."""
+def setpoints(path) -> tuple[list[float], int | None]:
+    """The chamber setpoints (degC) of a run's temperature steps, in increasing order (none: a run without
+    a chamber), and the order its procedure sets for a calibration over temperature (None: the data's)."""
     with RunReader(path) as run:
-        return sorted({json.loads(s.attrs["command"])["setpoint_degC"] for s in run.steps() if s.attrs["kind"] == "temperature"})
+        order = run.attrs.get("calibration_temperature_order")
+        return (sorted({json.loads(s.attrs["command"])["setpoint_degC"] for s in run.steps() if s.attrs["kind"] == "temperature"}),
+                None if order is None else int(order))
 
 
 def analyze_run(path, out_dir=None, full_g: bool = False, progress: Phases | None = None) -> list[DutCalibration]:
@@ -187,12 +190,13 @@ def analyze_run(path, out_dir=None, full_g: bool = False, progress: Phases | Non
     run_id, serials = run_identity(path)
     out_dir = Path(out_dir) if out_dir is not None else run_folder(path)
     # steps at more than one chamber setpoint: one calibration of them would be true at no temperature
-    over_temperature = len(setpoints(path)) > 1
+    chamber, order = setpoints(path)
+    over_temperature = len(chamber) > 1
     done = []
     for imu, steps in run_step_means(path, progress).items():
         progress.phase(f"fitting the calibration of {imu} to {_count(len(steps), 'step')}"
                        + (" over temperature" if over_temperature else ""))
-        done.append((imu, steps, *calibration_of(steps, serials[imu], run_id, full_g, over_temperature)))
+        done.append((imu, steps, *calibration_of(steps, serials[imu], run_id, full_g, over_temperature, order)))
     results = []
     for imu, steps, cal, res, doc in done:
         progress.phase(f"writing {safe_filename(serials[imu])}/calibration.json and calibration.h")
@@ -204,14 +208,14 @@ def analyze_run(path, out_dir=None, full_g: bool = False, progress: Phases | Non
 
 
 def calibration_of(steps: list[StepMeans], dut: str, run_id: str, full_g: bool = False,
-                   over_temperature: bool = False) -> tuple[Calibration, Residuals, dict]:
-    """The calibration of one IMU's steps (over temperature: at its reference), its
-    residuals and its calibration.json document, the scale factors' asymmetry and
-    nonlinearity included; :class:`NotEnoughData` where the steps cannot determine it."""
+                   over_temperature: bool = False, order: int | None = None) -> tuple[Calibration, Residuals, dict]:
+    """The calibration of one IMU's steps (over temperature: at its reference, its polynomials
+    of ``order``, None: the data's), its residuals and its calibration.json document, the scale
+    factors' asymmetry and nonlinearity included; :class:`NotEnoughData` where the steps cannot determine it."""
     if over_temperature:
-        thermal = calibrate_over_temperature(steps, full_g=full_g)
+        thermal = calibrate_over_temperature(steps, order=order, full_g=full_g)
         cal, res = thermal.at_reference(), thermal_residuals(thermal, steps)
-        doc = thermal_document(thermal, dut, run_id, __version__)
+        doc = thermal_document(thermal, dut, run_id, __version__, order is not None)
         linearity = fit_linearity(at_reference_steps(thermal, steps), full_g)
     else:
         cal = calibrate(steps, full_g=full_g)

@@ -207,6 +207,10 @@ def cmd_spc(args) -> int:
     y = doc["yield"]
     print(f"limits {doc['limits_name']}: {y['units']} unit(s), {doc['records']} record(s); first-pass yield "
           f"{100 * y['first_pass_yield']:.1f} % ({y['first_pass']}), final yield {100 * y['final_yield']:.1f} % ({y['final']})")
+    if args.by != "none":
+        print(f"  by {args.by}: " + "; ".join(
+            f"{printable(key)} {_percent(g['first_pass_yield'])} first pass of {g['first_units']}, "
+            f"{_percent(g['final_yield'])} final of {g['final_units']}" for key, g in y["groups"].items()))
     if doc["limits_changed"]:
         print(f"warning: the limits of {len(doc['limits_changed'])} measurement(s) changed within the period "
               f"({', '.join(doc['limits_changed'][:4])}{' ...' if len(doc['limits_changed']) > 4 else ''}): "
@@ -218,12 +222,14 @@ def cmd_spc(args) -> int:
             flagged = sorted({i for found in chart["signals"].values() for i in found}) if chart else []
             rows.append((c["cpk"] if c["cpk"] is not None else math.inf, m["name"], key, c, flagged, g["points"]))
     rows.sort(key=lambda r: (r[0], r[1], r[2]))
+    first_pass = {m["name"]: m["yield"]["first_pass_yield"] for m in doc["measurements"]}
     print(f"{'measurement':<30} {args.by if args.by != 'none' else 'group':<16} {'n':>4} {'Cpk':>7} {'interval':>17}  "
-          "run-rule signals")
+          f"{'1st pass':>8}  run-rule signals")
     for cpk, name, key, c, flagged, points in rows[:15] if args.measurement == "*" else rows:
         interval = "" if c["cpk_interval"] is None else f"[{c['cpk_interval'][0]:.2f}, {c['cpk_interval'][1]:.2f}]"
         first = f"{len(flagged)}, first at {printable(points[flagged[0]]['serial'])}" if flagged else "none"
-        print(f"{name:<30} {printable(key):<16} {c['n']:>4} {'-' if c['cpk'] is None else format(c['cpk'], '.2f'):>7} {interval:>17}  {first}")
+        print(f"{name:<30} {printable(key):<16} {c['n']:>4} {'-' if c['cpk'] is None else format(c['cpk'], '.2f'):>7} {interval:>17}  "
+              f"{_percent(first_pass[name]):>8}  {first}")
     if args.measurement == "*" and len(rows) > 15:
         print(f"... {len(rows) - 15} more in the page (the 15 lowest Cpk above)")
     charts = charted(doc) if args.measurement == "*" else doc["measurements"][:24]
@@ -233,6 +239,10 @@ def cmd_spc(args) -> int:
     data = create_new(folder / f"spc-{stamp}.json", json_text(doc).encode("utf-8"))
     print(f"page {page}\ndata {data}")
     return EXIT_OK
+
+
+def _percent(share: float | None) -> str:
+    return "-" if share is None else f"{100 * share:.1f} %"
 
 
 def cmd_reanalyze(args) -> int:

@@ -240,7 +240,7 @@ def compile_plan(procedure: Procedure, station: StationConfig) -> Plan:
         steps.append(step)
         clock += step.estimated_duration
     violations = planner.violations
-    planner.warnings += _ramps_covered(steps)
+    planner.warnings += _ramps_covered(steps) + _order_covered(procedure, steps)
     limit = procedure.bounds.max_duration
     if clock > limit:
         violations.append(f"{procedure.path}: the estimated duration {clock / 3600:.1f} h is longer than "
@@ -265,6 +265,18 @@ def _ramps_covered(steps: list[PlanStep]) -> list[str]:
                 out.append(f"step {step.index} ({step.name}): the ramp takes {step.ramp_time:.0f} s and the steps after it "
                            f"{after:.0f} s; the last {100 * (1 - after / step.ramp_time):.0f} % of it is not measured")
     return out
+
+
+def _order_covered(procedure: Procedure, steps: list[PlanStep]) -> list[str]:
+    """A warning where the procedure's order over temperature needs more plateaus than it has
+    (a continuous ramp measures between its setpoints, so it is not counted so)."""
+    order = procedure.temperature_order
+    temperatures = [s for s in steps if isinstance(s, TemperatureStep)]
+    plateaus = {s.setpoint for s in temperatures}
+    if order is None or not temperatures or not all(s.wait for s in temperatures) or len(plateaus) > order:
+        return []
+    return [f"{procedure.path}: calibration.temperature_order {order} needs at least {order + 1} temperature plateaus; "
+            f"the procedure has {len(plateaus)}: the coefficients above order {len(plateaus) - 1} will not be estimated"]
 
 
 class _Planner:
@@ -435,7 +447,7 @@ class _Planner:
 
     def _temperature(self, spec: TemperatureSpec) -> tuple[dict, float]:
         """Checked against the station's chamber; the estimate from its thermal model (the simulated
-        one's, or the defaults for a real chamber): the ramp at the slower of the step's and the
+        one's, or a real one's ``estimate`` block, or the defaults): the ramp at the slower of the step's and the
         chamber's rate, the air's approach to the setpoint, the DUT's lag until its rate of change falls
         below the soak criterion, and the soak."""
         fields = {"setpoint": spec.setpoint, "ramp": spec.ramp, "soak_rate": spec.soak_rate,

@@ -207,6 +207,7 @@ class Procedure:
     files: tuple[SourceFile, ...]  # the procedure file first, then every included file
     analyses: tuple[str, ...] = ()
     bounds: Bounds = Bounds()
+    temperature_order: int | None = None  # calibration over temperature: the polynomials' order (None: the data's)
 
     @property
     def path(self) -> str:
@@ -255,7 +256,8 @@ class _Context:
     budget: _Budget
 
 
-_TOP_LEVEL = ["procedure", "description", "tags", "analyses", "bounds", "defaults", "steps"]
+_TOP_LEVEL = ["procedure", "description", "tags", "analyses", "calibration", "bounds", "defaults", "steps"]
+MAX_TEMPERATURE_ORDER = 3  # analysis.thermal_calibration.MAX_ORDER, without importing scipy to read a procedure (tested)
 
 
 def load_procedure(path: str | Path) -> Procedure:
@@ -269,7 +271,14 @@ def load_procedure(path: str | Path) -> Procedure:
     if not steps:
         raise root.error("the procedure has no steps")
     analyses = tuple(n.choice(ANALYSES) for n in root["analyses"].seq()) if "analyses" in root else ()
-    return Procedure(name, description, tuple(steps), tuple(ctx.files), analyses, bounds)
+    order = None
+    if "calibration" in root:
+        options = root["calibration"].mapping(["temperature_order"])
+        if "calibration" not in analyses:
+            raise root["calibration"].error("calibration options need the calibration analysis (analyses: [calibration])")
+        if "temperature_order" in options:
+            order = int(options["temperature_order"].number(integer=True, minimum=0, maximum=MAX_TEMPERATURE_ORDER))
+    return Procedure(name, description, tuple(steps), tuple(ctx.files), analyses, bounds, order)
 
 
 def _bounds(node: Node) -> Bounds:

@@ -274,6 +274,8 @@ class RunWriter:
             seed=-1 if meta.seed is None else meta.seed, abort_reason="", steps_planned=len(plan.steps), steps_completed=0,
             estimated_duration_s=plan.estimated_duration, dut_serials=json.dumps({i.name: i.serial for i in station.imus}),
         )
+        if plan.procedure.temperature_order is not None:  # the procedure's order for a calibration over temperature
+            f.attrs["calibration_temperature_order"] = plan.procedure.temperature_order
         f.attrs.update(attrs or {})
         src = f.create_group("source")
         src.create_dataset("procedure", data=plan.procedure.text, dtype=_STR)

@@ -11,7 +11,11 @@ in (the limits' display unit).
 
 Yield, per unit (DUT serial) under those limits in the period: first-pass,
 the share whose first record passed; final, the share whose newest did. A
-``conditional`` outcome is not a pass.
+``conditional`` outcome is not a pass. The same per group (a unit counts for
+the station or position of its first record in the first-pass yield, of its
+newest in the final yield) and per measurement (the share of units whose
+first, or newest, record passed that measurement; units whose record lacks it
+are not counted).
 """
 
 from __future__ import annotations
@@ -80,20 +84,31 @@ def study(connection, limits_name: str | None = None, pattern: str = "*", by: st
         current[(r.run_id, r.imu)] = r
         by_unit[r.serial].append(r)
     units = len(by_unit)
-    first_pass = sum(v[0].outcome == "pass" for v in by_unit.values())
-    final = sum(v[-1].outcome == "pass" for v in by_unit.values())
+
+    def group_of(r) -> str:
+        return {"station": r.station_name, "position": r.imu, "none": "all"}[by]
+
+    # a unit counts for the group of its first record in the first-pass yield, of its last in the final yield
+    firsts, lasts = [v[0] for v in by_unit.values()], [v[-1] for v in by_unit.values()]
+    first_pass, final = sum(r.outcome == "pass" for r in firsts), sum(r.outcome == "pass" for r in lasts)
+    group_yield = {key: _yield([r for r in firsts if group_of(r) == key], [r for r in lasts if group_of(r) == key],
+                               lambda r: r.outcome == "pass")
+                   for key in sorted({group_of(r) for r in firsts + lasts})}
 
     chosen = {r.record_id for r in current.values()}
     m = (select(measurements.c.record_id, measurements.c.imu, measurements.c.name, measurements.c.value,
-                measurements.c.unit, measurements.c.low, measurements.c.high)
+                measurements.c.unit, measurements.c.low, measurements.c.high, measurements.c.outcome)
          .where(measurements.c.record_id.in_(select(records.c.record_id).join(runs, runs.c.run_id == records.c.run_id)
                                              .where(records.c.limits_name == limits_name, *period))))
     values: dict[str, list] = defaultdict(list)
     limits: dict[str, tuple] = {}
+    outcome_of: dict[tuple[str, str, str], str] = {}  # (record, imu, measurement) -> its outcome, in every record
     for v in connection.execute(m).all():
-        if v.record_id not in chosen or not fnmatchcase(v.name, pattern) or (v.low is None and v.high is None):
+        if not fnmatchcase(v.name, pattern) or (v.low is None and v.high is None):
             continue
-        values[v.name].append(v)
+        outcome_of[(v.record_id, v.imu, v.name)] = v.outcome
+        if v.record_id in chosen:
+            values[v.name].append(v)
     order = {r.record_id: i for i, r in enumerate(sorted(current.values(), key=lambda r: (r.started_utc, r.run_id, r.imu)))}
     info = {(r.record_id, r.imu): r for r in current.values()}
     changed = []
@@ -128,7 +143,14 @@ def study(connection, limits_name: str | None = None, pattern: str = "*", by: st
                                "chart": None if chart is None else _chart(chart), "points": shown,
                                "missing": len(pts) - len(shown)}
         every = [p["value"] for g in out_groups.values() for p in g["points"]]
+
+        def passed(r, name=name):
+            return outcome_of.get((r.record_id, r.imu, name)) == "pass"
+
+        measured_first = [r for r in firsts if (r.record_id, r.imu, name) in outcome_of]
+        measured_last = [r for r in lasts if (r.record_id, r.imu, name) in outcome_of]
         out_measurements.append({"name": name, "unit": unit, "low": low, "high": high,
+                                 "yield": _yield(measured_first, measured_last, passed),
                                  "capability": _capability(capability(every, low, high, confidence)),
                                  "groups": out_groups})
     return {"format": FORMAT, "version": VERSION, "limits_name": limits_name, "reanalysis": reanalysis, "by": by,
@@ -136,8 +158,17 @@ def study(connection, limits_name: str | None = None, pattern: str = "*", by: st
             "since": since, "until": until, "procedure": procedure, "baseline": baseline, "confidence": confidence,
             "rules": {str(k): v for k, v in RULES.items()},
             "yield": {"units": units, "first_pass": first_pass, "final": final,
-                      "first_pass_yield": first_pass / units if units else None, "final_yield": final / units if units else None},
+                      "first_pass_yield": first_pass / units if units else None, "final_yield": final / units if units else None,
+                      "groups": group_yield},
             "records": len(chosen), "limits_changed": changed, "measurements": out_measurements}
+
+
+def _yield(first: list, last: list, passed) -> dict:
+    """First-pass and final yield of the units whose first records are ``first`` and last
+    records ``last``; ``passed(record)`` says whether a record passed."""
+    a, b = sum(map(passed, first)), sum(map(passed, last))
+    return {"first_units": len(first), "first_pass": a, "first_pass_yield": a / len(first) if first else None,
+            "final_units": len(last), "final": b, "final_yield": b / len(last) if last else None}
 
 
 def _capability(c) -> dict:

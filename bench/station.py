@@ -147,7 +147,7 @@ def parse_station(root: Node, text: str, label: str) -> StationConfig:
 
 def _chamber(node: Node) -> ChamberConfig:
     """The thermal chamber around the table (docs/chamber.md): degC, degC/min in the file; degC, degC/min kept."""
-    node.mapping(["backend", "model", "range", "heat_rate", "cool_rate", "safe_setpoint", "simulation", "modbus"],
+    node.mapping(["backend", "model", "range", "heat_rate", "cool_rate", "safe_setpoint", "simulation", "estimate", "modbus"],
                  required=["backend", "range"])
     backend = node["backend"].choice(CHAMBER_BACKENDS)
     span = node["range"].mapping(["low", "high"], required=["low", "high"])
@@ -167,20 +167,13 @@ def _chamber(node: Node) -> ChamberConfig:
             raise node.error(f"the chamber's range does not hold room temperature ({d.safe_setpoint:g} degC): "
                              "give its safe_setpoint, where a run leaves it")
         safe = d.safe_setpoint
-    thermal = ThermalModel()
-    if "simulation" in node:
-        if backend != "simulated":
-            raise node["simulation"].error(f"a 'simulation' block belongs to the simulated chamber, not {backend!r}")
-        sim = node["simulation"].mapping(["air_time_constant", "dut_time_constant", "self_heating", "start"])
-        thermal = ThermalModel(
-            air_tau=_up_to(sim["air_time_constant"], u.TIME, MAX_THERMAL_TIME, "s") if "air_time_constant" in sim else thermal.air_tau,
-            dut_tau=_up_to(sim["dut_time_constant"], u.TIME, MAX_THERMAL_TIME, "s") if "dut_time_constant" in sim else thermal.dut_tau,
-            self_heating=(read_bounded(sim["self_heating"], u.TEMPERATURE, 0.0, 30.0, "K")
-                          if "self_heating" in sim else thermal.self_heating),
-            start=read_bounded(sim["start"], u.TEMPERATURE, low, high, "degC") if "start" in sim else safe,
-        )
-    else:
-        thermal = ThermalModel(start=safe)
+    # the simulated chamber's thermal model is its truth; a real one's, its plan's estimates (defaults where not given)
+    own, other = ("simulation", "estimate") if backend == "simulated" else ("estimate", "simulation")
+    if other in node:
+        raise node[other].error(f"a 'simulation' block belongs to the simulated chamber, not {backend!r}" if other == "simulation"
+                                else "an 'estimate' block belongs to a real chamber: a simulated one's thermal model is "
+                                     "its 'simulation'")
+    thermal = _thermal_model(node[own], low, high, safe, start=backend == "simulated") if own in node else ThermalModel(start=safe)
     link = None
     if backend == "f4t":
         if "modbus" not in node:
@@ -190,6 +183,19 @@ def _chamber(node: Node) -> ChamberConfig:
         raise node["modbus"].error(f"a 'modbus' block belongs to the f4t backend, not {backend!r}")
     return ChamberConfig(backend, (low, high), rate("heat_rate", d.heat_rate), rate("cool_rate", d.cool_rate), safe,
                          node["model"].text() if "model" in node else "", thermal, link)
+
+
+def _thermal_model(node: Node, low: float, high: float, safe: float, start: bool) -> ThermalModel:
+    """A chamber's thermal model (docs/chamber.md): the air's and the DUT's time constants, its
+    self-heating and (a simulated chamber's) the temperature it starts at."""
+    node.mapping(["air_time_constant", "dut_time_constant", "self_heating"] + (["start"] if start else []))
+    d = ThermalModel()
+    return ThermalModel(
+        air_tau=_up_to(node["air_time_constant"], u.TIME, MAX_THERMAL_TIME, "s") if "air_time_constant" in node else d.air_tau,
+        dut_tau=_up_to(node["dut_time_constant"], u.TIME, MAX_THERMAL_TIME, "s") if "dut_time_constant" in node else d.dut_tau,
+        self_heating=read_bounded(node["self_heating"], u.TEMPERATURE, 0.0, 30.0, "K") if "self_heating" in node else d.self_heating,
+        start=read_bounded(node["start"], u.TEMPERATURE, low, high, "degC") if "start" in node else safe,
+    )
 
 
 def _f4t(node: Node) -> F4TLink:

@@ -13,7 +13,7 @@ Version 2 is a calibration over temperature (:mod:`analysis.thermal_calibration`
 the blocks above hold K, b and G at the reference temperature ``T0``, and
 
 ```
-"thermal": {"reference_degC", "valid_range_degC": [low, high], "model",
+"thermal": {"reference_degC", "valid_range_degC": [low, high], "model", "order_set_by_procedure",
             "accelerometer": {"order", "matrix_temp", "bias_temp", "matrix_temp_sigma", "bias_temp_sigma", "order_tests"},
             "gyroscope": {...}}
 ```
@@ -122,10 +122,13 @@ def calibration_document(cal: Calibration, dut: str, run_id: str, software_versi
     } | session_document(cal)
 
 
-def thermal_document(cal: ThermalCalibration, dut: str, run_id: str, software_version: str) -> dict:
-    """calibration.json version 2 of a calibration over temperature (see the module doc)."""
+def thermal_document(cal: ThermalCalibration, dut: str, run_id: str, software_version: str,
+                     order_set: bool = False) -> dict:
+    """calibration.json version 2 of a calibration over temperature (see the module doc);
+    ``order_set``: its order was the procedure's, not the data's."""
     doc = calibration_document(cal.at_reference(), dut, run_id, software_version)
-    block = {"reference_degC": cal.reference, "valid_range_degC": list(cal.range), "model": THERMAL_MODEL}
+    block = {"reference_degC": cal.reference, "valid_range_degC": list(cal.range), "model": THERMAL_MODEL,
+             "order_set_by_procedure": order_set}
     for key, triad in (("accelerometer", cal.accelerometer), ("gyroscope", cal.gyroscope)):
         block[key] = {"order": triad.order, "matrix_temp": _list(triad.matrix[1:]), "bias_temp": _list(triad.bias[1:]),
                       "matrix_temp_sigma": [_sigma_list(m) or [[None] * 3] * 3 for m in triad.matrix_sigma[1:]],
@@ -196,7 +199,8 @@ def thermal_notes(thermal: dict | None) -> list[str]:
     lo, hi = thermal["valid_range_degC"]
     orders = ", ".join(f"{short} {thermal[key]['order']}" for key, short in (("accelerometer", "accel"), ("gyroscope", "gyro")))
     return [f"over temperature: DUT at {lo:.1f} to {hi:.1f} degC (the valid range); polynomial order {orders} "
-            f"(chosen by the data); the values below are at {thermal['reference_degC']:g} degC, "
+            f"({'set by the procedure' if thermal.get('order_set_by_procedure') else 'chosen by the data'}); "
+            f"the values below are at {thermal['reference_degC']:g} degC, "
             "the temperature coefficients are in calibration.json"]
 
 

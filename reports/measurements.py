@@ -69,6 +69,16 @@ GROUPS: dict[str, Group] = {
                                          "(IEEE 952)", "ppm"),
     "gyro.scale_factor_nonlinearity": Group(u.DIMENSIONLESS, AXES, CALIBRATION, "gyro scale factor nonlinearity, largest "
                                             "deviation from the straight line, of full scale (IEEE 952)", "ppm", True),
+    "accel.bias_temperature_coefficient": Group(u.per_temperature(u.ACCELERATION, 1), AXES, CALIBRATION,
+                                                "accelerometer bias's first-order temperature coefficient about T0", "mg/K"),
+    "accel.scale_factor_temperature_coefficient": Group(u.per_temperature(u.DIMENSIONLESS, 1), AXES, CALIBRATION,
+                                                        "accelerometer scale factor's first-order temperature coefficient "
+                                                        "about T0", "ppm/K"),
+    "gyro.bias_temperature_coefficient": Group(u.per_temperature(u.RATE, 1), AXES, CALIBRATION,
+                                               "gyro bias's first-order temperature coefficient about T0", "deg/h/K"),
+    "gyro.scale_factor_temperature_coefficient": Group(u.per_temperature(u.DIMENSIONLESS, 1), AXES, CALIBRATION,
+                                                       "gyro scale factor's first-order temperature coefficient about T0",
+                                                       "ppm/K"),
     "gyro.noise_density": Group(u.GYRO_NOISE_DENSITY, AXES, NOISE, "white rate noise density", "deg/s/sqrt(Hz)", True,
                                 "noise_density"),
     "gyro.angle_random_walk": Group(u.GYRO_NOISE_DENSITY, AXES, NOISE, "angle random walk N (IEEE 952)", "deg/sqrt(h)", True,
@@ -92,6 +102,23 @@ for _name in ("accel.bias", "accel.scale_factor", "accel.misalignment", "gyro.bi
 
 
 _LINEARITY = {"scale_factor_asymmetry": "asymmetry", "scale_factor_nonlinearity": "nonlinearity"}  # calibration.json's names
+
+
+_TEMPERATURE = {"bias_temperature_coefficient": "bias", "scale_factor_temperature_coefficient": "scale_factor"}
+
+
+def _temperature_coefficient(doc: dict, key: str, what: str, i: int) -> Value:
+    """A first-order temperature coefficient of calibration.json version 2 (SI per degC), or why there is none."""
+    thermal = doc.get("thermal") if doc.get("version", 1) >= 2 else None
+    if thermal is None:
+        return None, None, "not measured: the calibration is at one temperature (no chamber setpoints to fit it over)"
+    block = thermal[key]
+    if block["order"] < 1:
+        return None, None, ("not estimated: the calibration over temperature kept order 0 for the "
+                            f"{key} (no temperature dependence the data could show)")
+    if what == "bias":
+        return _at(block["bias_temp"][0], i), _at(block["bias_temp_sigma"][0], i), ""
+    return _at(block["matrix_temp"][0], i, i), _at(block["matrix_temp_sigma"][0], i, i), ""
 
 
 def _at(matrix, i: int, j: int | None = None):
@@ -132,6 +159,11 @@ def values_of_calibration(doc: dict, attrs: dict) -> dict[str, Value]:
                         out[name] = (float(np.asarray(residual)[m]), None, "")
                     continue
                 i, j = AXES.index(member[0]), AXES.index(member[-1])
+                if field in _TEMPERATURE:
+                    value, sigma, note = _temperature_coefficient(doc, key, _TEMPERATURE[field], i)
+                    found = value is not None and sigma is not None
+                    out[name] = (value, sigma, note) if found else (None, None, reasons.get(name) or note or "not estimated")
+                    continue
                 if field in _LINEARITY:
                     lin = (doc.get("linearity") or {}).get(key)
                     if lin is None:

@@ -289,6 +289,30 @@ def test_a_station_with_an_f4t_chamber_connects_to_it(write):
         assert sim.read_state().setpoint == 23.0  # sent to its safe setpoint over the wire
 
 
+def test_a_real_chamber_s_thermal_model_sets_the_plan_s_estimate(write):
+    """An f4t chamber's 'estimate' block: the plan's temperature steps take its time constants
+    (a slower DUT soaks longer); a simulated chamber refuses one (its model is its simulation)."""
+    from bench.plan import compile_plan
+    from bench.procedure import load_procedure
+
+    base = (BUILTIN_STATION + "chamber:\n  backend: f4t\n  range: {low: -40 degC, high: 85 degC}\n"
+            "  modbus: {host: 127.0.0.1, port: 1502}\n")
+    slow = base + "  estimate: {air_time_constant: 2 min, dut_time_constant: 30 min, self_heating: 1 K}\n"
+    procedure = load_procedure(write("t.yaml", "procedure: t\nsteps:\n  - temperature: {setpoint: 60 degC, ramp: 2 degC/min, "
+                                               "soak: {rate: 0.05 degC/min, time: 5 min}}\n"))
+    model = load_station(write("slow.yaml", slow)).chamber.thermal
+    assert (model.air_tau, model.dut_tau, model.self_heating) == (120.0, 1800.0, 1.0)
+    default = compile_plan(procedure, load_station(write("d.yaml", base)))
+    slower = compile_plan(procedure, load_station(write("s.yaml", slow)))
+    assert default.ok and slower.ok
+    # the DUT's lag after the ramp, Td ln(R / rate), with Td 30 min against 10 min
+    assert slower.steps[0].estimated_duration - default.steps[0].estimated_duration == pytest.approx(
+        (1800.0 - 600.0) * math.log(2.0 / 0.05) + 60.0, rel=0.05)
+    with pytest.raises(ConfigError, match="an 'estimate' block belongs to a real chamber") as info:
+        load_station(write("bad.yaml", BUILTIN_STATION + SIMULATED_CHAMBER + "  estimate: {dut_time_constant: 30 min}\n"))
+    assert "chamber.estimate" in info.value.field
+
+
 def test_the_virtual_bench_serves_the_station_s_chamber_as_an_f4t_and_its_station_text_reaches_it(write):
     from bench.virtual_bench import VirtualBench, VirtualBenchOptions
 

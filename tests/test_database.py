@@ -10,6 +10,7 @@ import shutil
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 import sqlalchemy as sa
@@ -312,3 +313,36 @@ def test_a_reader_neither_waits_for_a_writer_nor_holds_one_up(tmp_path, runs_fol
     assert ",ana," in capsys.readouterr().out  # the committed operator, not the writer's uncommitted one
     assert main(["db", "runs", "--db", url, "--csv", str(tmp_path / "no" / "such" / "x.csv")]) == 2
     assert "does not exist" in capsys.readouterr().err and not (tmp_path / "no").exists()
+
+
+def test_a_run_whose_rows_fail_half_way_leaves_none_of_them(db_url, runs_folder, monkeypatch):
+    """No partial record: the last of a run's rows (a measurement of a DUT its record does not
+    have) is refused by the database after every other row was sent; the run is reported, none of
+    its rows remain in any table, and the other run is indexed whole."""
+    from bench.db import sync
+
+    files = run_files(runs_folder)
+    real = sync.read_entry
+
+    def broken(path, *args, **kwargs):
+        entry = real(path, *args, **kwargs)
+        if Path(path) == files[0].resolve():
+            bad = dict(entry.rows["measurements"][-1], imu="no-such-imu")
+            entry.rows["measurements"] = entry.rows["measurements"] + [bad]
+        return entry
+
+    monkeypatch.setattr(sync, "read_entry", broken)
+    report = index_paths(Target(db_url, "test"), files)
+    assert len(report.indexed) == 1 and len(report.problems) == 1 and "not indexed" in report.problems[0]
+    engine = sa.create_engine(db_url, poolclass=sa.pool.NullPool)
+    with engine.connect() as c:
+        first = c.execute(sa.select(schema.runs.c.run_id)).scalars().all()
+        assert first == list(report.indexed)  # only the other run
+        for name, table in schema.metadata.tables.items():
+            if "run_id" in table.c:
+                ids = set(c.execute(sa.select(table.c.run_id)).scalars())
+                assert ids <= set(report.indexed), (name, ids)
+        records = set(c.execute(sa.select(schema.records.c.record_id)).scalars())
+        measured = c.execute(sa.select(schema.measurements.c.record_id)).scalars().all()
+        assert len(measured) > 20 and set(measured) <= records  # the other run's record, whole, and no other's
+    engine.dispose()

@@ -46,7 +46,9 @@ def test_a_calibration_gives_a_value_for_every_declared_calibration_measurement(
     doc, attrs, truth = calibration_doc
     values = values_of_calibration(doc, attrs)
     assert set(values) == declared(CALIBRATION)
-    assert all(v[0] is not None and np.isfinite(v[0]) for v in values.values())
+    thermal = {n for n in values if "temperature_coefficient" in n}
+    assert len(thermal) == 12 and all(values[n][0] is None and "at one temperature" in values[n][2] for n in thermal)
+    assert all(v[0] is not None and np.isfinite(v[0]) for n, v in values.items() if n not in thermal)
     # taken from the right element: scale factor K[i][i] - 1, misalignment K[i][j], sigma beside its value
     value, sigma, _ = values["gyro.scale_factor.z"]
     assert value == pytest.approx(truth["gyro_matrix"][2][2] - 1.0, abs=5 * sigma)
@@ -80,3 +82,32 @@ def test_shipped_limits_name_declared_measurements_in_units_of_their_dimension(p
     for limit in load_limits(path).limits:
         group, member = limit.name.rsplit(".", 1)
         assert member in GROUPS[group].members and limit.analysis == GROUPS[group].analysis
+
+
+def test_the_temperature_coefficients_of_a_calibration_over_temperature(tmp_path):
+    """calibration.json version 2's first-order coefficients, SI per degC, with their sigmas; a
+    triad that kept order 0 has none, and says why."""
+    from bench.analyze import calibration_of
+    from tests.thermal_units import plateau_steps, random_unit
+
+    rng = np.random.default_rng(8)
+    model = random_unit(rng, order=2)
+    _, _, doc = calibration_of(plateau_steps(model, rng), "SN", "run", over_temperature=True)
+    values = values_of_calibration(json.loads(json.dumps(doc)), {})
+    block = doc["thermal"]["gyroscope"]
+    value, sigma, _ = values["gyro.scale_factor_temperature_coefficient.y"]
+    assert (value, sigma) == (block["matrix_temp"][0][1][1], block["matrix_temp_sigma"][0][1][1])
+    assert abs(value - model.thermal.gyro_matrix[0][1][1]) < 4 * sigma
+    value, sigma, _ = values["accel.bias_temperature_coefficient.z"]
+    assert abs(value - model.thermal.accel_bias[0][2]) < 4 * sigma
+    doc["thermal"]["accelerometer"]["order"] = 0
+    value, _, note = values_of_calibration(doc, {})["accel.bias_temperature_coefficient.x"]
+    assert value is None and "kept order 0" in note
+    (tmp_path / "l.yaml").write_text("""limits: thermal
+decision_rule: {rule: guarded, k: 2}
+parameters:
+  accel.bias_temperature_coefficient: {compare: GELE, low: -0.2 mg/K, high: 0.2 mg/K}
+  gyro.scale_factor_temperature_coefficient: {compare: GELE, low: -100 ppm/K, high: 100 ppm/K}
+""")
+    limits = load_limits(tmp_path / "l.yaml")
+    assert {lim.name for lim in limits.limits} >= {"accel.bias_temperature_coefficient.x", "gyro.scale_factor_temperature_coefficient.z"}

@@ -78,8 +78,15 @@ def test_the_study_matches_its_numbers_computed_directly(line_db):
         doc = study(c, by="station", baseline=10)
     engine.dispose()
     assert doc["limits_name"] == "line" and doc["records"] == 91
+    groups = doc["yield"].pop("groups")
     assert doc["yield"] == {"units": 90, "first_pass": 89, "final": 90, "first_pass_yield": 89 / 90, "final_yield": 1.0}
+    # per station: unit 7 (line-2) failed its first test there and passed its retest there
+    assert groups["line-2"] == {"first_units": 30, "first_pass": 29, "first_pass_yield": 29 / 30,
+                                "final_units": 30, "final": 30, "final_yield": 1.0}
+    assert groups["line-1"]["first_pass_yield"] == groups["line-3"]["final_yield"] == 1.0
     (m,) = doc["measurements"]
+    assert m["yield"] == {"first_units": 90, "first_pass": 89, "first_pass_yield": 89 / 90,
+                          "final_units": 90, "final": 90, "final_yield": 1.0}
     assert m["name"] == NAME and m["unit"] == "ppm" and (m["low"], m["high"]) == (-16000.0, 16000.0)
     for station, g in m["groups"].items():
         x = values[station]
@@ -96,6 +103,21 @@ def test_the_study_matches_its_numbers_computed_directly(line_db):
     assert doc["measurements"][0]["capability"]["n"] == 90  # every value of every station
 
 
+def test_the_study_by_position_and_as_one_group(line_db):
+    """Every DUT sat at position imu1: one group, the same as --by none's, and the overall figures."""
+    url, values = line_db
+    engine = open_database(Target(url, "test"))
+    with engine.connect() as c:
+        by_position, whole = study(c, by="position"), study(c, by="none")
+    engine.dispose()
+    assert list(by_position["yield"]["groups"]) == ["imu1"] and list(whole["yield"]["groups"]) == ["all"]
+    assert by_position["yield"]["groups"]["imu1"]["first_pass"] == whole["yield"]["first_pass"] == 89
+    (a,), (b,) = by_position["measurements"], whole["measurements"]
+    assert list(a["groups"]) == ["imu1"] and list(b["groups"]) == ["all"]
+    assert a["groups"]["imu1"]["capability"] == b["groups"]["all"]["capability"] == a["capability"]
+    assert a["capability"]["n"] == sum(len(v) for v in values.values())
+
+
 def test_bench_spc_writes_a_page_that_renders_and_json_that_reads(line_db, tmp_path, capsys):
     from tests.browser import open_page
 
@@ -104,6 +126,7 @@ def test_bench_spc_writes_a_page_that_renders_and_json_that_reads(line_db, tmp_p
     assert main(["spc", "--db", url, "--out", str(out), "--baseline", "10"]) == 0
     text = capsys.readouterr().out
     assert "first-pass yield 98.9 % (89), final yield 100.0 % (90)" in text
+    assert "line-2 96.7 % first pass of 30, 100.0 % final of 30" in text
     assert f"{NAME:<30} line-2" in text
     (page,) = out.glob("spc-*.html")
     (data,) = out.glob("spc-*.json")

@@ -74,9 +74,11 @@ def test_a_thermal_run_soaks_on_the_dut_s_reported_temperature_and_keeps_the_cha
     from tests.test_replay import differences, step_data
     from tests.test_cli import bench
 
-    procedure = write("t.yaml", THERMAL)
+    # the procedure sets the order over temperature: the run file keeps it for bench analyze, as its replay does
+    procedure = write("t.yaml", THERMAL.replace("steps:", "analyses: [calibration]\ncalibration: {temperature_order: 1}\nsteps:", 1))
     plan, station, outcome = _run(tmp_path, procedure, thermal_station)
     assert outcome.result.status == "complete", outcome.result.reason
+    assert plan.procedure.temperature_order == 1 and not plan.warnings
     path = outcome.path
     with h5py.File(path) as f:
         soak = f["steps/0000"]
@@ -101,10 +103,11 @@ def test_a_thermal_run_soaks_on_the_dut_s_reported_temperature_and_keeps_the_cha
     with pytest.raises(NotEnoughData, match="found 2 static position"):
         analyze_run(path)  # over temperature as at one: the positions must determine the calibration
     r = bench("replay", str(path), "--out", str(tmp_path / "replay"), "-q")
-    assert r.returncode == 0, r.stderr
+    assert "cannot calibrate: found 2 static position(s)" in r.stderr, r.stderr  # its declared analysis, refused as above
     (replayed,) = (tmp_path / "replay").glob("*.h5")
     assert differences(step_data(replayed), step_data(path)) == []
     with h5py.File(path) as f, h5py.File(replayed) as g:
+        assert f.attrs["calibration_temperature_order"] == g.attrs["calibration_temperature_order"] == 1
         for key in f["steps"]:
             for column in ("time", "air", "setpoint", "working_setpoint", "alarms"):
                 assert np.array_equal(f[f"steps/{key}/chamber/{column}"], g[f"steps/{key}/chamber/{column}"])
@@ -287,6 +290,48 @@ def test_a_run_at_three_temperatures_is_calibrated_over_temperature(tmp_path, wr
     z = _coefficient_z_scores(doc, truth)
     assert len(z) == 12 * 3 + 12 and np.max(np.abs(z)) < 4.0, z  # accel K and b of orders 0-2, the gyro's of 0
     assert "BENCH_SIM_0001_compensate" in (path.with_suffix("") / "SIM-0001" / "calibration.h").read_text()
+
+
+@pytest.mark.parametrize("options, message", [
+    ("{temperature_order: 4}", "at most 3"),
+    ("{temperature_order: 1.5}", "whole number"),
+    ("{order: 2}", "unknown field"),
+])
+def test_the_order_over_temperature_is_checked_with_its_line(write, options, message):
+    from common.errors import ConfigError
+
+    text = f"procedure: t\nanalyses: [calibration]\ncalibration: {options}\nsteps:\n  - position: {{attitude: {{up: +z}}}}\n"
+    with pytest.raises(ConfigError, match=re.escape(message)) as info:
+        load_procedure(write("t.yaml", text))
+    assert "t.yaml:3" in str(info.value) and "calibration" in info.value.field
+
+
+def test_an_order_over_temperature_needs_the_calibration_and_enough_plateaus(write, thermal_station):
+    from analysis.thermal_calibration import MAX_ORDER
+    from bench.procedure import MAX_TEMPERATURE_ORDER
+    from common.errors import ConfigError
+
+    assert MAX_TEMPERATURE_ORDER == MAX_ORDER
+    with pytest.raises(ConfigError, match="calibration options need the calibration analysis"):
+        load_procedure(write("a.yaml", THERMAL.replace("steps:", "calibration: {temperature_order: 1}\nsteps:", 1)))
+    ordered = THERMAL.replace("steps:", "analyses: [calibration]\ncalibration: {temperature_order: 2}\nsteps:", 1)
+    plan = compile_plan(load_procedure(write("b.yaml", ordered)), load_station(thermal_station))
+    assert plan.ok and any("calibration.temperature_order 2 needs at least 3 temperature plateaus; the procedure has 2: "
+                           "the coefficients above order 1 will not be estimated" in w for w in plan.warnings), plan.warnings
+
+
+def test_an_order_the_procedure_sets_is_the_calibration_s_and_said_so():
+    from bench.analyze import calibration_of
+    from reports.calibration_file import thermal_notes
+    from tests.thermal_units import plateau_steps, random_unit
+
+    rng = np.random.default_rng(5)
+    steps = plateau_steps(random_unit(rng, order=2), rng)
+    _, _, doc = calibration_of(steps, "SN", "run", over_temperature=True, order=1)
+    assert doc["thermal"]["accelerometer"]["order"] == doc["thermal"]["gyroscope"]["order"] == 1
+    assert doc["thermal"]["order_set_by_procedure"] and "(set by the procedure)" in thermal_notes(doc["thermal"])[0]
+    _, _, doc = calibration_of(steps, "SN", "run", over_temperature=True)
+    assert doc["thermal"]["accelerometer"]["order"] == 2 and "(chosen by the data)" in thermal_notes(doc["thermal"])[0]
 
 
 def test_the_shipped_thermal_procedure_plans_on_the_shipped_chamber_station():

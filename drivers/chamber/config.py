@@ -10,10 +10,10 @@ from dataclasses import dataclass, field
 
 @dataclass(frozen=True)
 class ThermalModel:
-    """The simulated chamber and the DUT in it: the air follows the working
-    setpoint with time constant ``air_tau`` s, no faster than the chamber's
-    heating and cooling limits; the DUT's internal temperature follows the air
-    with ``dut_tau`` s, ``self_heating`` degC above it at equilibrium."""
+    """The chamber and the DUT in it (the simulated chamber's truth, a real one's plan
+    estimate): the air follows the working setpoint with time constant ``air_tau`` s, no
+    faster than the chamber's heating and cooling limits; the DUT's internal temperature
+    follows the air with ``dut_tau`` s, ``self_heating`` degC above it at equilibrium."""
 
     air_tau: float = 60.0
     dut_tau: float = 600.0
