@@ -102,12 +102,24 @@ class ThermalErrors:
     accel_bias: np.ndarray = field(default_factory=lambda: _coefficients([], (3,)))
     gyro_matrix: np.ndarray = field(default_factory=lambda: _coefficients([], (3, 3)))
     gyro_bias: np.ndarray = field(default_factory=lambda: _coefficients([], (3,)))
+    # thermal hysteresis of the biases: + these (SI) times the state of :func:`hysteresis_states`
+    hysteresis_accel: np.ndarray = field(default_factory=lambda: _vec(0))
+    hysteresis_gyro: np.ndarray = field(default_factory=lambda: _vec(0))
+    hysteresis_width: float = 10.0  # degC of travel for the state to go 63 % of the way to a new direction
 
     def __post_init__(self):
         for name in ("accel_matrix", "gyro_matrix"):
             object.__setattr__(self, name, _coefficients(getattr(self, name), (3, 3)))
         for name in ("accel_bias", "gyro_bias"):
             object.__setattr__(self, name, _coefficients(getattr(self, name), (3,)))
+        for name in ("hysteresis_accel", "hysteresis_gyro"):
+            object.__setattr__(self, name, _vec(getattr(self, name)))
+        if not (math.isfinite(self.hysteresis_width) and self.hysteresis_width > 0):
+            raise ValueError("hysteresis_width must be positive")
+
+    @property
+    def has_hysteresis(self) -> bool:
+        return bool(np.any(self.hysteresis_accel) or np.any(self.hysteresis_gyro))
 
     @staticmethod
     def _poly(coefficients: np.ndarray, dt: np.ndarray) -> np.ndarray:
@@ -122,6 +134,29 @@ class ThermalErrors:
         dt = np.asarray(temperature, dtype=float) - self.reference
         return (self._poly(self.accel_matrix, dt), self._poly(self.accel_bias, dt),
                 self._poly(self.gyro_matrix, dt), self._poly(self.gyro_bias, dt))
+
+
+def hysteresis_states(temperature: np.ndarray, state: float, previous: float, width: float) -> np.ndarray:
+    """The thermal-hysteresis state (-1 to 1) at each temperature (N,) degC, from ``state`` at
+    temperature ``previous``: each change ``dT`` moves it toward ``sign(dT)`` by the fraction ``1 -
+    exp(-|dT| / width)`` (a bias that lags its temperature's direction: after a long rise it sits
+    at +1, after a long fall at -1, and between the two legs at one temperature it differs by up
+    to twice its size). Exact for any steps; the temperatures' order is time order."""
+    t = np.asarray(temperature, dtype=float)
+    change = np.diff(np.concatenate([[previous], t]))
+    keep, toward = np.exp(-np.abs(change) / width), np.sign(change)
+    out = np.empty(len(t))
+    # s_k = keep_k s_(k-1) + (1 - keep_k) toward_k, solved in stretches short enough for exp(-sum log keep)
+    travel = np.cumsum(np.abs(change)) / width
+    edges = np.searchsorted(travel, np.arange(30.0, travel[-1] + 30.0, 30.0)) if len(t) else []
+    lo = 0
+    for hi in [*edges, len(t)]:
+        if hi <= lo:
+            continue
+        log_keep = np.cumsum(np.log(keep[lo:hi]))
+        out[lo:hi] = np.exp(log_keep) * (state + np.cumsum((1 - keep[lo:hi]) * toward[lo:hi] * np.exp(-log_keep)))
+        state, lo = float(out[hi - 1]), hi
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -175,12 +210,14 @@ class ImuErrorModel:
             object.__setattr__(self, name, _vec(getattr(self, name)))
 
     def deterministic_outputs(self, omega: np.ndarray, specific_force: np.ndarray,
-                              temperature: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                              temperature: np.ndarray | None = None,
+                              hysteresis: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Forward model without random terms.
 
         ``omega`` (N, 3) true angular rate, rad/s; ``specific_force`` (N, 3),
         m/s^2; both body frame; ``temperature`` (N,) the sensor's, degC (used
-        with :attr:`thermal`). Returns ``(gyro, accel)`` outputs, (N, 3) each.
+        with :attr:`thermal`); ``hysteresis`` (N,) its thermal-hysteresis state
+        (:func:`hysteresis_states`; None: 0). Returns ``(gyro, accel)`` outputs, (N, 3) each.
         """
         gyro, accel = omega @ self.gyro_matrix.T, specific_force @ self.accel_matrix.T
         bias_g, bias_a = self.gyro_bias, self.accel_bias
@@ -189,6 +226,9 @@ class ImuErrorModel:
             accel = accel + np.einsum("nij,nj->ni", dka, specific_force)
             gyro = gyro + np.einsum("nij,nj->ni", dkg, omega)
             bias_a, bias_g = bias_a + dba, bias_g + dbg
+            if hysteresis is not None and self.thermal.has_hysteresis:
+                bias_a = bias_a + np.multiply.outer(hysteresis, self.thermal.hysteresis_accel)
+                bias_g = bias_g + np.multiply.outer(hysteresis, self.thermal.hysteresis_gyro)
         if self.accel_nonlinearity is not None:
             accel = self.accel_nonlinearity.apply(accel)
         if self.gyro_nonlinearity is not None:

@@ -220,16 +220,16 @@ def cmd_spc(args) -> int:
         for key, g in m["groups"].items():
             c, chart = g["capability"], g["chart"]
             flagged = sorted({i for found in chart["signals"].values() for i in found}) if chart else []
-            rows.append((c["cpk"] if c["cpk"] is not None else math.inf, m["name"], key, c, flagged, g["points"]))
+            rows.append((c["cpk"] if c["cpk"] is not None else math.inf, m["name"], key, c, flagged, g["points"],
+                         g["yield"]["first_pass_yield"]))
     rows.sort(key=lambda r: (r[0], r[1], r[2]))
-    first_pass = {m["name"]: m["yield"]["first_pass_yield"] for m in doc["measurements"]}
     print(f"{'measurement':<30} {args.by if args.by != 'none' else 'group':<16} {'n':>4} {'Cpk':>7} {'interval':>17}  "
           f"{'1st pass':>8}  run-rule signals")
-    for cpk, name, key, c, flagged, points in rows[:15] if args.measurement == "*" else rows:
+    for cpk, name, key, c, flagged, points, first_pass in rows[:15] if args.measurement == "*" else rows:
         interval = "" if c["cpk_interval"] is None else f"[{c['cpk_interval'][0]:.2f}, {c['cpk_interval'][1]:.2f}]"
         first = f"{len(flagged)}, first at {printable(points[flagged[0]]['serial'])}" if flagged else "none"
         print(f"{name:<30} {printable(key):<16} {c['n']:>4} {'-' if c['cpk'] is None else format(c['cpk'], '.2f'):>7} {interval:>17}  "
-              f"{_percent(first_pass[name]):>8}  {first}")
+              f"{_percent(first_pass):>8}  {first}")
     if args.measurement == "*" and len(rows) > 15:
         print(f"... {len(rows) - 15} more in the page (the 15 lowest Cpk above)")
     charts = charted(doc) if args.measurement == "*" else doc["measurements"][:24]

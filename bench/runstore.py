@@ -702,6 +702,9 @@ def _write_truth(g: h5py.Group, model, temperature: float) -> None:
         g.attrs.update(thermal_reference_degC=th.reference, thermal_accel_matrix=th.accel_matrix,
                        thermal_accel_bias=th.accel_bias, thermal_gyro_matrix=th.gyro_matrix,
                        thermal_gyro_bias=th.gyro_bias)
+        if th.has_hysteresis:
+            g.attrs.update(thermal_hysteresis_accel=th.hysteresis_accel, thermal_hysteresis_gyro=th.hysteresis_gyro,
+                           thermal_hysteresis_width_degC=th.hysteresis_width)
     for triad, shape in (("accel", model.accel_nonlinearity), ("gyro", model.gyro_nonlinearity)):
         if shape is not None:  # the scale factor's asymmetry and nonlinearity (analysis.error_model.ScaleFactorNonlinearity)
             g.attrs.update({f"{triad}_linearity_full_scale": shape.full_scale, f"{triad}_linearity_asymmetry": shape.asymmetry,

@@ -149,6 +149,9 @@ def study(connection, limits_name: str | None = None, pattern: str = "*", by: st
 
         measured_first = [r for r in firsts if (r.record_id, r.imu, name) in outcome_of]
         measured_last = [r for r in lasts if (r.record_id, r.imu, name) in outcome_of]
+        for key, g in out_groups.items():
+            g["yield"] = _yield([r for r in measured_first if group_of(r) == key],
+                                [r for r in measured_last if group_of(r) == key], passed)
         out_measurements.append({"name": name, "unit": unit, "low": low, "high": high,
                                  "yield": _yield(measured_first, measured_last, passed),
                                  "capability": _capability(capability(every, low, high, confidence)),

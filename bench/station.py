@@ -476,9 +476,16 @@ def _thermal(node: Node, temperature: float) -> ThermalErrors:
     """How the simulated unit's errors move with its temperature (docs/chamber.md): per triad, ``bias``,
     ``scale_factor`` and ``misalignment`` each a list of one entry per order (1 to 3), about ``reference``
     (default: the unit's ``temperature``)."""
-    node.mapping(["reference", "accelerometer", "gyroscope"])
+    node.mapping(["reference", "accelerometer", "gyroscope", "hysteresis"])
     reference = (read_bounded(node["reference"], u.TEMPERATURE, *TEMPERATURE_RANGE, "degC")
                  if "reference" in node else temperature)
+    hysteresis = {}
+    if "hysteresis" in node:  # the biases' thermal hysteresis: its size per axis and its width
+        h = node["hysteresis"].mapping(["width", "accelerometer", "gyroscope"], required=["width"])
+        hysteresis["hysteresis_width"] = read_bounded(h["width"], u.TEMPERATURE, 0.0, 200.0, "K", above=True)
+        for key, triad, dim in (("accelerometer", "accel", u.ACCELERATION), ("gyroscope", "gyro", u.RATE)):
+            if key in h:
+                hysteresis[f"hysteresis_{triad}"] = read_triple(h[key], dim)
     out = {}
     for key, triad, value_dim in (("accelerometer", "accel", u.ACCELERATION), ("gyroscope", "gyro", u.RATE)):
         matrix, bias = np.zeros((0, 3, 3)), np.zeros((0, 3))
@@ -498,7 +505,7 @@ def _thermal(node: Node, temperature: float) -> ThermalErrors:
                     for name, value in t["misalignment"].seq()[j].mapping(_MISALIGNMENT_KEYS).items():
                         matrix[j, _INDEX[name[0]], _INDEX[name[1]]] = value.si(u.per_temperature(u.ANGLE, j + 1))
         out[f"{triad}_matrix"], out[f"{triad}_bias"] = matrix, bias
-    return ThermalErrors(reference, **out)
+    return ThermalErrors(reference, **out, **hysteresis)
 
 
 def _triad(node: Node, value_dim: u.Dim, density_dim: u.Dim, gyro: bool):

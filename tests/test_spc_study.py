@@ -87,6 +87,7 @@ def test_the_study_matches_its_numbers_computed_directly(line_db):
     (m,) = doc["measurements"]
     assert m["yield"] == {"first_units": 90, "first_pass": 89, "first_pass_yield": 89 / 90,
                           "final_units": 90, "final": 90, "final_yield": 1.0}
+    assert m["groups"]["line-2"]["yield"]["first_pass"] == 29 and m["groups"]["line-1"]["yield"]["first_pass_yield"] == 1.0
     assert m["name"] == NAME and m["unit"] == "ppm" and (m["low"], m["high"]) == (-16000.0, 16000.0)
     for station, g in m["groups"].items():
         x = values[station]

@@ -208,6 +208,41 @@ def test_the_simulated_unit_s_errors_follow_its_temperature_in_the_chamber(tmp_p
     assert shift == pytest.approx(0.03 * dt - 0.3e-3 * dt ** 2 + 10e-6 * dt * 1e3, rel=0.01)
 
 
+HYSTERESIS = """        hysteresis: {width: 4 K, accelerometer: [0.2 mg, -0.1 mg, 0.3 mg], gyroscope: 0.01 deg/s}
+"""
+
+
+def test_a_ramp_up_and_a_ramp_down_disagree_by_the_unit_s_thermal_hysteresis(write):
+    """The simulated unit's biases lag the direction its temperature moves: at one temperature,
+    on the way up and on the way down, its outputs differ by twice the hysteresis (after 25 K of
+    travel the state is within e^-6 of its side); the truth stores it; a bad width is refused."""
+    from common.clock import VirtualClock
+    from common.errors import ConfigError
+
+    text = BUILTIN_STATION.replace("      temperature: 25 degC\n", "      temperature: 25 degC\n" + THERMAL_ERRORS + HYSTERESIS, 1)
+    config = load_station(write("s.yaml", text + SIMULATED_CHAMBER))
+    th = config.imus[0].truth.thermal
+    assert th.hysteresis_width == 4.0 and th.hysteresis_accel[2] == pytest.approx(0.3e-3 * 9.80665)
+    clock = VirtualClock()
+    station = build_station(config, seed=1, clock=clock, noise=False)
+    imu = station.imus["imu1"]
+    imu.thermal = lambda t: 10.0 + 5.0 * np.minimum(t, 20.0 - t)  # 10 -> 60 degC in 10 s, then back
+    imu.start()
+    clock.sleep(20.0)
+    samples = imu.read()
+    station.close()
+    up, down = samples.time < 10.0, samples.time > 10.0
+    at = 35.0  # 25 K from either end
+    i = np.flatnonzero(up)[np.argmin(np.abs(samples.temperature[up] - at))]
+    j = np.flatnonzero(down)[np.argmin(np.abs(samples.temperature[down] - at))]
+    assert abs(samples.temperature[i] - samples.temperature[j]) < 0.01
+    np.testing.assert_allclose(samples.accel[i] - samples.accel[j], 2 * th.hysteresis_accel, rtol=0.01, atol=1e-6)
+    np.testing.assert_allclose(samples.gyro[i] - samples.gyro[j], 2 * th.hysteresis_gyro, rtol=0.01)
+    with pytest.raises(ConfigError, match="above 0 K") as info:
+        load_station(write("b.yaml", text.replace("width: 4 K", "width: 0 K") + SIMULATED_CHAMBER))
+    assert "thermal.hysteresis.width" in info.value.field
+
+
 @pytest.mark.parametrize("old, new, message", [
     ("[[0.05 mg/K, -0.04 mg/K, 0.03 mg/K],", "[[0.05 mg, -0.04 mg/K, 0.03 mg/K],", "an acceleration per degC such as '0.05 mg/K'"),
     ("[0.5 ug/K^2, 0 ug/K^2, -0.3 ug/K^2]]", "[0.5 ug/K, 0 ug/K^2, -0.3 ug/K^2]]", "per degC^2 such as '0.05 mg/K^2'"),

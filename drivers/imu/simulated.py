@@ -12,7 +12,7 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from analysis.error_model import ImuErrorModel
+from analysis.error_model import ImuErrorModel, hysteresis_states
 from drivers.imu.protocol import ImuSamples
 from drivers.sim.stochastic import TriadNoise
 from drivers.sim.world import World
@@ -59,6 +59,7 @@ class SimulatedImu:
         self._accel_noise = TriadNoise(model.accel_stochastic, sample_rate_hz, accel_seed)
         self._t0: float | None = None
         self._next = 0  # index of the next sample to deliver
+        self._hysteresis: tuple[float, float] | None = None  # thermal hysteresis: (state, temperature) at the last sample
         self.truth_bias: list[np.ndarray] | None = None  # set to [] to keep the true Gauss-Markov biases (n, 6)
 
     def apply_fixture(self, mount: Rotation) -> None:
@@ -96,7 +97,13 @@ class SimulatedImu:
         t = self._t0 + counter / self.sample_rate_hz
         omega, force = self.world.imu_inputs(t, self.mount, self.lever_arm)
         temperature = self.thermal(t) if self.thermal is not None else np.full(n, self.temperature)
-        gyro, accel = self.model.deterministic_outputs(omega, force, temperature)
+        hysteresis = None
+        th = self.model.thermal
+        if th is not None and th.has_hysteresis:  # the state carried from block to block (0 at the first sample)
+            state, previous = self._hysteresis if self._hysteresis is not None else (0.0, float(temperature[0]))
+            hysteresis = hysteresis_states(temperature, state, previous, th.hysteresis_width)
+            self._hysteresis = (float(hysteresis[-1]), float(temperature[-1]))
+        gyro, accel = self.model.deterministic_outputs(omega, force, temperature, hysteresis)
         if self.noise:
             gyro_bias, accel_bias = self._gyro_noise.bias_block(n), self._accel_noise.bias_block(n)
             if self.truth_bias is not None:
