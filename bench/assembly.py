@@ -101,7 +101,7 @@ def build_station(config: StationConfig, seed: int, clock: Clock | None = None, 
             if imu.backend == "simulated":
                 imus[imu.name] = SimulatedImu(
                     world, imu.name, imu.serial, imu.sample_rate_hz, imu.truth, imu.mount, imu.lever_arm, imu_seed,
-                    temperature=imu.temperature, noise=noise,
+                    temperature=imu.temperature, temperature_noise=imu.temperature_noise, noise=noise,
                     thermal=chamber.dut_temperature if isinstance(chamber, SimulatedChamber) else None,
                 )
             else:

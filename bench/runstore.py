@@ -305,7 +305,7 @@ class RunWriter:
             g.attrs.update(serial=imu.serial, backend=imu.backend, model=imu.model, sample_rate_hz=imu.sample_rate_hz,
                            mount=imu.mount.as_matrix(), lever_arm_m=imu.lever_arm)
             if imu.truth is not None:
-                _write_truth(g.create_group("truth"), imu.truth, imu.temperature)
+                _write_truth(g.create_group("truth"), imu.truth, imu.temperature, imu.temperature_noise)
         f.create_group("steps")
         self.completed = 0
         try:
@@ -696,7 +696,7 @@ def plan_entry(step: PlanStep, axis_names: tuple[str, ...]) -> dict:
             **step.command(axis_names)}
 
 
-def _write_truth(g: h5py.Group, model, temperature: float) -> None:
+def _write_truth(g: h5py.Group, model, temperature: float, temperature_noise: float = 0.0) -> None:
     if model.thermal is not None:  # the temperature coefficients, per degC^j, j = 1.. (rows)
         th = model.thermal
         g.attrs.update(thermal_reference_degC=th.reference, thermal_accel_matrix=th.accel_matrix,
@@ -712,6 +712,7 @@ def _write_truth(g: h5py.Group, model, temperature: float) -> None:
     g.attrs.update(
         accel_matrix=model.accel_matrix, accel_bias=model.accel_bias, gyro_matrix=model.gyro_matrix,
         gyro_bias=model.gyro_bias, g_sensitivity=model.g_sensitivity, temperature_degC=temperature,
+        temperature_noise_K=temperature_noise,
     )
     for triad, s in (("accel", model.accel_stochastic), ("gyro", model.gyro_stochastic)):
         g.attrs.update({

@@ -73,6 +73,7 @@ class ImuConfig:
     lever_arm: np.ndarray
     truth: ImuErrorModel | None = None
     temperature: float = 25.0
+    temperature_noise: float = 0.0  # K, 1-sigma: the simulated unit's reported temperature about its true one
     model: str = ""
     link: Stim300Link | None = None  # the stim300 backend's serial link
 
@@ -416,11 +417,11 @@ def _imu(node: Node) -> ImuConfig:
                               f"the baud rate {link.baudrate} is too low (the unit would drop samples)")
     elif "stim300" in node:
         raise node["stim300"].error(f"a 'stim300' block belongs to the stim300 backend, not {backend!r}")
-    truth, temperature = None, 25.0
+    truth, temperature, temperature_noise = None, 25.0, 0.0
     if backend == "simulated":
         if "simulation" not in node:
             raise node.error("a simulated IMU needs a 'simulation' block with its true error parameters")
-        truth, temperature = _truth(node["simulation"])
+        truth, temperature, temperature_noise = _truth(node["simulation"])
     lever = np.zeros(3)
     if "lever_arm" in node:
         items = node["lever_arm"].seq()
@@ -436,6 +437,7 @@ def _imu(node: Node) -> ImuConfig:
         lever_arm=lever,
         truth=truth,
         temperature=temperature,
+        temperature_noise=temperature_noise,
         model=node["model"].text() if "model" in node else "",
         link=link,
     )
@@ -445,8 +447,9 @@ _MISALIGNMENT_KEYS = ("xy", "xz", "yx", "yz", "zx", "zy")
 _INDEX = {"x": 0, "y": 1, "z": 2}
 
 
-def _truth(node: Node) -> tuple[ImuErrorModel, float]:
-    node.mapping(["temperature", "accelerometer", "gyroscope", "thermal"], required=["accelerometer", "gyroscope"])
+def _truth(node: Node) -> tuple[ImuErrorModel, float, float]:
+    node.mapping(["temperature", "temperature_noise", "accelerometer", "gyroscope", "thermal"],
+                 required=["accelerometer", "gyroscope"])
     accel_k, accel_b, _, accel_s = _triad(node["accelerometer"], u.ACCELERATION, u.ACCEL_NOISE_DENSITY, gyro=False)
     gyro_k, gyro_b, g_sens, gyro_s = _triad(node["gyroscope"], u.RATE, u.GYRO_NOISE_DENSITY, gyro=True)
     temperature = read_bounded(node["temperature"], u.TEMPERATURE, *TEMPERATURE_RANGE, "degC") if "temperature" in node else 25.0
@@ -456,7 +459,8 @@ def _truth(node: Node) -> tuple[ImuErrorModel, float]:
                                                 ("gyroscope", "gyro", (u.RATE, MAX_RATE, "deg/s")))
                  if "linearity" in node[key]}
     model = ImuErrorModel(accel_k, accel_b, gyro_k, gyro_b, g_sens, accel_s, gyro_s, thermal, **linearity)
-    return model, temperature
+    noise = read_bounded(node["temperature_noise"], u.TEMPERATURE, 0.0, 5.0, "K") if "temperature_noise" in node else 0.0
+    return model, temperature, noise
 
 
 def _linearity(node: Node, full_scale: tuple[u.Dim, float, str]) -> ScaleFactorNonlinearity:

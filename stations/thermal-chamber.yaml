@@ -38,6 +38,7 @@ imus:
     lever_arm: [0 m, 0 m, 0 m]
     simulation:
       temperature: 25 degC
+      temperature_noise: 0.02 K      # its sensor reports it with this 1-sigma white noise
       thermal:
         reference: 25 degC
         accelerometer:

@@ -243,6 +243,33 @@ def test_a_ramp_up_and_a_ramp_down_disagree_by_the_unit_s_thermal_hysteresis(wri
     assert "thermal.hysteresis.width" in info.value.field
 
 
+def test_the_unit_reports_its_temperature_with_noise_and_its_errors_follow_the_true_one(write):
+    from common.clock import VirtualClock
+
+    text = BUILTIN_STATION.replace("      temperature: 25 degC\n",
+                                   "      temperature: 25 degC\n      temperature_noise: 0.05 K\n" + THERMAL_ERRORS, 1)
+    config = load_station(write("s.yaml", text.replace("sample_rate: 1000 Hz", "sample_rate: 100 Hz") + SIMULATED_CHAMBER))
+    assert config.imus[0].temperature_noise == 0.05
+    clock = VirtualClock()
+    station = build_station(config, seed=3, clock=clock)
+    imu = station.imus["imu1"]
+    imu.start()
+    clock.sleep(60.0)
+    samples = imu.read()
+    true = station.chamber.dut_temperature(samples.time)
+    station.close()
+    assert np.std(samples.temperature - true) == pytest.approx(0.05, rel=0.1) and abs(np.mean(samples.temperature - true)) < 0.01
+    # the deterministic part of the outputs is the model's at the true temperature, not at the reported one
+    omega, force = station.world.imu_inputs(samples.time, config.imus[0].mount, config.imus[0].lever_arm)
+    at_true = config.imus[0].truth.deterministic_outputs(omega, force, true)[1]
+    at_reported = config.imus[0].truth.deterministic_outputs(omega, force, samples.temperature)[1]
+    error = samples.accel - at_true  # the unit's noise alone
+    assert np.allclose(error.mean(axis=0), 0.0, atol=2e-3) and not np.allclose(at_true, at_reported, rtol=0, atol=1e-9)
+    quiet = build_station(config, seed=3, clock=VirtualClock(), noise=False)
+    assert quiet.imus["imu1"]._temperature_noise is None
+    quiet.close()
+
+
 @pytest.mark.parametrize("old, new, message", [
     ("[[0.05 mg/K, -0.04 mg/K, 0.03 mg/K],", "[[0.05 mg, -0.04 mg/K, 0.03 mg/K],", "an acceleration per degC such as '0.05 mg/K'"),
     ("[0.5 ug/K^2, 0 ug/K^2, -0.3 ug/K^2]]", "[0.5 ug/K, 0 ug/K^2, -0.3 ug/K^2]]", "per degC^2 such as '0.05 mg/K^2'"),

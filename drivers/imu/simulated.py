@@ -41,9 +41,12 @@ class SimulatedImu:
         temperature: float = 25.0,
         noise: bool = True,
         thermal=None,
+        temperature_noise: float = 0.0,
     ):
-        """``temperature`` degC the unit reports; ``thermal``, when it sits in a chamber, gives its
-        internal temperature at sample times instead (``SimulatedChamber.dut_temperature``)."""
+        """``temperature`` degC the unit's internal temperature; ``thermal``, when it sits in a chamber,
+        gives it at sample times instead (``SimulatedChamber.dut_temperature``). The errors follow
+        the internal temperature; the unit reports it with white noise of ``temperature_noise`` K
+        (1-sigma; with ``noise``), as a real unit's sensor does."""
         self.world = world
         self.name = name
         self.serial = serial
@@ -55,6 +58,9 @@ class SimulatedImu:
         self.thermal = thermal
         self.noise = noise
         gyro_seed, accel_seed = seed.spawn(2)
+        # spawned after the two above, so that they stay what they were without it
+        self._temperature_noise = np.random.default_rng(seed.spawn(1)[0]) if noise and temperature_noise > 0 else None
+        self.temperature_noise = temperature_noise
         self._gyro_noise = TriadNoise(model.gyro_stochastic, sample_rate_hz, gyro_seed)
         self._accel_noise = TriadNoise(model.accel_stochastic, sample_rate_hz, accel_seed)
         self._t0: float | None = None
@@ -112,6 +118,8 @@ class SimulatedImu:
             accel += accel_bias + self._accel_noise.white_block(n)
             gyro = self._gyro_noise.quantise(gyro)
             accel = self._accel_noise.quantise(accel)
+        if self._temperature_noise is not None:
+            temperature = temperature + self._temperature_noise.normal(0.0, self.temperature_noise, n)
         return ImuSamples(
             time=t,
             counter=counter,
