@@ -111,6 +111,28 @@ def test_a_run_s_rows_are_in_the_database_step_by_step_while_it_runs(tmp_path, w
         (datetime.fromisoformat(run["started_utc"]) - datetime.fromisoformat(ended["started_utc"])).total_seconds()) < 0.01
 
 
+def test_a_database_that_comes_back_gets_the_rows_it_missed(tmp_path, write, monkeypatch):
+    """The writer retries: a database that cannot be opened when the run starts (its folder
+    is not there) is made available at the second step, and the rows of the steps before
+    it land there within the retry's pause, while the run goes on."""
+    monkeypatch.setattr("bench.db.live.HEARTBEAT_S", 1.0)
+    folder = tmp_path / "later"
+    url = f"sqlite:///{folder / 'results.sqlite'}"
+    seen = {}
+
+    def watch(event):
+        if isinstance(event, StepStarted) and event.step.index == 1:
+            seen["before"] = _rows(url, "steps")
+            folder.mkdir()  # the database is back
+        if isinstance(event, StepFinished) and event.index == 2:
+            seen["steps"] = _wait_for(lambda: len(_rows(url, "steps")) == 3 and _rows(url, "steps"), timeout=20.0)
+
+    plan, outcome = _run(tmp_path, write, url, (watch,))
+    assert outcome.result.status == "complete"
+    assert seen["before"] == [] and [s["status"] for s in seen["steps"]] == ["complete"] * 3
+    assert _rows(url, "runs")[0]["run_id"] == outcome.run_id
+
+
 def test_a_step_cut_off_before_its_table_settled_has_no_window_live_or_from_its_file(tmp_path, write):
     """A fault during the move to a position: the step ends incomplete with no
     measurement window; its row says so (NULL), both live and from the file."""

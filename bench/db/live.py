@@ -172,7 +172,7 @@ def _writer(parent: int, messages, connected, option: str | None, folder: str) -
         os._exit(0)
     rows, engine = _Rows(), None
     due = 0.0  # monotonic time of the next write attempt
-    pauses = iter(())
+    pauses = iter(RETRY_S)  # from the first failure on: 1, 2, 5, 10, then every 15 s
     closing = failed = False
     while True:
         now = time.monotonic()
