@@ -164,8 +164,10 @@ def fit_triad_linearity(sensor: str, inputs: np.ndarray, force: np.ndarray, outp
             reason = f"inputs of both signs along {a} are needed"
         if reason is None and i not in fit_rows:
             reason = "the row was not fitted"
+        names = [t.name for t in kept[i]] if reason is None else []
+        if reason is None and f"{sensor}.scale_factor.{a}" not in names:
+            reason = f"the {sensor} {a} scale factor is not estimated"
         if reason is None:
-            names = [t.name for t in kept[i]]
             row = fit.rows[fit_rows.index(i)]
             pick = [names.index(f"{sensor}.scale_factor.{a}")] + [names.index(f"{sensor}.scale_factor_{s}.{a}")
                                                                     for s in _SHAPES]

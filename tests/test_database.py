@@ -131,7 +131,26 @@ def test_queries_answer_by_serial_station_outcome_and_date(db_url, runs_folder):
         sf = unit_parameters(c, "DB-1", "gyro.scale_factor.*")
         assert [r[0] for r in sf.rows] == ["gyro.scale_factor.x", "gyro.scale_factor.y", "gyro.scale_factor.z"]
         assert all(r[9] == "ppm" and r[6] == "-" and 5e3 < r[7] < 2e4 for r in sf.rows)  # the simulated IMU's 0.5-2 % errors, in ppm
+        assert len(find_runs(c, procedure="quick-calibration", operator="ana").rows) == 2
+        assert find_runs(c, procedure="calibration").rows == () and find_runs(c, operator="bo").rows == ()
     engine.dispose()
+
+
+def test_the_database_is_the_option_s_then_the_environment_s_then_the_config_file_s(tmp_path, monkeypatch):
+    from bench.db.engine import resolve
+
+    config = tmp_path / "database.yaml"
+    config.write_text("url: sqlite:////from/config.sqlite\n")
+    monkeypatch.setenv("BENCH_CONFIG", str(config))
+    monkeypatch.delenv("BENCH_DB_URL", raising=False)
+    assert resolve(None, tmp_path) == Target("sqlite:////from/config.sqlite", str(config))
+    monkeypatch.setenv("BENCH_DB_URL", "sqlite:////from/env.sqlite")
+    assert resolve(None, tmp_path).url == "sqlite:////from/env.sqlite"
+    assert resolve("sqlite:////from/option.sqlite", tmp_path) == Target("sqlite:////from/option.sqlite", "--db")
+    assert resolve("none", tmp_path).url is None
+    monkeypatch.delenv("BENCH_DB_URL")
+    monkeypatch.setenv("BENCH_CONFIG", str(tmp_path / "absent.yaml"))
+    assert resolve(None, tmp_path) == Target(f"sqlite:///{(tmp_path / 'bench.sqlite').resolve()}", "default")
 
 
 def test_a_tampered_record_is_not_indexed_and_said(tmp_path, runs_folder):

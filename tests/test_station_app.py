@@ -11,6 +11,7 @@ import time
 import h5py
 import numpy as np
 import pytest
+import sqlalchemy as sa
 
 from bench.cli import main
 from bench.sequencer import SettleTracker
@@ -144,6 +145,30 @@ def test_a_second_start_is_refused_and_abort_stops_the_run_keeping_its_data(serv
     # a browser that connects now is sent the run as it ended
     state = StationClient(base).http.get("/api/state").json()
     assert state["phase"] == "done" and state["result"]["run_id"] == result["run_id"]
+    # the abort is on record with who did it, in the journal and (bench db sync reads the journal) the database
+    journal = [json.loads(line) for line in (out / "station-actions.jsonl").read_text().splitlines()]
+    (abort,) = [a for a in journal if a["action"] == "abort" and a["run_id"] == result["run_id"]]
+    assert abort["user_name"] == "local" and "aborted by local" in abort["detail"]
+    assert main(["db", "sync", str(out)]) == 0
+    engine = sa.create_engine(f"sqlite:///{out / 'bench.sqlite'}", poolclass=sa.pool.NullPool)
+    with engine.connect() as c:
+        rows = [tuple(r) for r in c.execute(sa.text("SELECT user_name, action, run_id FROM station_actions")).all()]
+    engine.dispose()
+    assert ("local", "abort", result["run_id"]) in rows and any(r[:2] == ("local", "start") for r in rows)
+    assert len(rows) == len(journal)  # a line lands once, however often it is synced
+
+
+def test_without_a_database_the_history_comes_from_the_run_files(tmp_path):
+    with station_server(tmp_path / "runs", "--db", "none") as base:
+        client = StationClient(base)
+        assert client.post("/api/start", {"test": QUICK, "serials": ["ST-FILES"]}).status_code == 200
+        result = client.follow()[-1]["result"]
+        page = client.http.get("/history")
+        found = client.http.get("/history", params={"serial": "ST-FILES"})
+        other = client.http.get("/history", params={"serial": "NOT-THERE"})
+    assert not (tmp_path / "runs" / "bench.sqlite").exists()
+    assert page.status_code == 200 and result["run_id"] in page.text and "run files" in page.text
+    assert result["run_id"] in found.text and result["run_id"] not in other.text
 
 
 def test_bad_settings_are_refused_before_anything_serves(tmp_path, capsys):

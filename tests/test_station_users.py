@@ -126,7 +126,13 @@ def check_logins(page: StationClient, folder) -> None:  # the login page's own s
         page.login("op-lee", "still not it")
     limited = page.login(*OPERATOR)  # the right password, after five failures: refused until the window passes
     assert limited.status_code == 429 and "too many failed logins" in limited.json()["error"]
-    assert page.login(*ENGINEER).status_code == 200  # another name from the same address is not locked out
+    engineer = page.login(*ENGINEER)
+    assert engineer.status_code == 200  # another name from the same address is not locked out
+    cookie = engineer.headers["set-cookie"].lower()  # a session cookie no script reads and no other site sends
+    assert "httponly" in cookie and "samesite=strict" in cookie
+    headers = page.http.get("/").headers
+    assert headers["x-frame-options"] == "DENY" and headers["x-content-type-options"] == "nosniff"
+    assert "default-src 'self'" in headers["content-security-policy"]
     journal = [json.loads(line) for line in (folder / "runs" / "station-actions.jsonl").read_text().splitlines()]
     refused = [a for a in journal if a["action"] == "login_refused"]
     assert len(refused) == 7 and all("127.0.0.1" in a["detail"] for a in refused)
