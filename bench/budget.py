@@ -106,6 +106,11 @@ def document_noise(path: str | Path) -> ImuNoise:
     return ImuNoise(triads["accel"], triads["gyro"], f"{path} (DUT {doc.get('dut', '?')})", tuple(dict.fromkeys(notes)))
 
 
+NOT_PREDICTED = "the budget covers K, b and G at one temperature (not the scale factors' shape or temperature terms)"
+# the calibration's measurements it has no prediction for (group names after the triad, their _sigma groups too)
+UNPREDICTED = ("scale_factor_asymmetry", "scale_factor_nonlinearity", "bias_temperature", "scale_factor_temperature")
+
+
 def over_temperature(plan: Plan) -> str:
     """Why the plan's calibration has no budget, being over temperature ('' if at one):
     bench analyze fits a run at more than one chamber setpoint over temperature
@@ -192,7 +197,7 @@ def budget_table(budget: UncertaintyBudget | NoiseBudget, limits: Limits | None)
     noise = isinstance(budget, NoiseBudget)
     not_determined = {} if noise else budget.not_determined
     lines = [f"  {'parameter':<28}" + (f"  {'expected':>18}" if noise else "") + f"  {'predicted 1-sigma':>18}"
-             + (f"  {'limit':>22}  {'TUR (half-tolerance / 2u)':<26}" if limits else "")]
+             + (f"  {'limit':>22}  {f'TUR (half-tolerance / {k:g}u)':<26}" if limits else "")]
     analysis = "noise" if noise else "calibration"
     # a calibration's *_sigma groups are the uncertainties themselves; a noise group's gauss_markov_sigma is a term
     names = [f"{group}.{member}" for group, g in GROUPS.items() if g.analysis == analysis
@@ -201,17 +206,21 @@ def budget_table(budget: UncertaintyBudget | NoiseBudget, limits: Limits | None)
         if name in not_determined:
             lines.append(f"  {name:<28}  not determined: {not_determined[name]}")
             continue
+        limit = by_name.get(name)
         if name not in budget.sigma:
+            if limit is not None:  # limited, and the budget has no prediction for it: said, not left out
+                lines.append(f"  {name:<28}  not predicted: {NOT_PREDICTED}")
             continue
         sigma = budget.sigma[name]
-        limit = by_name.get(name)
         unit, factor = (limit.unit, limit.unit_factor) if limit else display_unit(name)
         line = f"  {name:<28}" + (f"  {_shown(budget.expected[name], unit, factor):>18}" if noise else "") \
             + f"  {_shown(sigma, unit, factor):>18}"
         if limit is not None:
             tur = limit.tur(sigma, k)
             span = _span(limit)
-            flag = "" if tur is None else (f"{tur:.3g}:1" + ("  below 4:1" if tur < TUR_WARNING else ""))
+            # a one-sided limit on a signed quantity has no tolerance zone to take a ratio of: said, not left blank
+            flag = ("no TUR: one-sided limit on a signed quantity" if tur is None else
+                    f"{tur:.3g}:1" + ("  below 4:1" if tur < TUR_WARNING else ""))
             line += f"  {span:>22}  {flag:<26}"
         group, member = name.rsplit(".", 1)
         sigma_limit = by_name.get(f"{group}_sigma.{member}")

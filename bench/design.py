@@ -39,7 +39,7 @@ import numpy as np
 
 from analysis.deterministic import NotEnoughData
 from analysis.uncertainty_budget import UncertaintyBudget, predict_calibration
-from bench.budget import ImuNoise
+from bench.budget import UNPREDICTED, ImuNoise
 from bench.coverage import plan_steps
 from bench.plan import Plan, compile_plan
 from bench.procedure import PositionSpec, Procedure, PromptSpec, RateSpec, WaitSpec
@@ -73,6 +73,8 @@ def targets_of(limits: Limits, target_tur: float, dof: dict[str, int]) -> Target
         if limit.analysis != "calibration" or "residual" in limit.name:
             continue
         group, member = limit.name.rsplit(".", 1)
+        if group.split(".", 1)[1].startswith(UNPREDICTED):  # the budget has no prediction to design them with
+            continue
         if group.endswith("_sigma"):
             if limit.high is None:
                 continue

@@ -149,6 +149,36 @@ def test_bench_plan_prints_the_budget_with_its_tur_and_sigma_limits(capsys, tmp_
     assert "not a noise analysis (noise.json) this version reads" in capsys.readouterr().err
 
 
+LIMITS_OF_EVERY_KIND = """limits: kinds
+decision_rule: {rule: simple}
+parameters:
+  gyro.scale_factor: {compare: GELE, low: -16000 ppm, high: 16000 ppm}
+  accel.scale_factor: {compare: GELE, low: -150 ppm, high: 150 ppm}
+  gyro.g_sensitivity: {compare: LE, high: 0.1 deg/s/g}
+  gyro.scale_factor_asymmetry: {compare: GELE, low: -1000 ppm, high: 1000 ppm}
+"""
+
+
+def test_every_kind_of_limit_gets_its_word_in_the_plan_and_the_design(capsys, tmp_path):
+    """A ratio below 4:1 is flagged; a one-sided limit on a signed quantity has no ratio and says so; a
+    limit the budget cannot predict (the scale factors' shape) says so and sets no design target; the
+    simple rule's risk at a limit is 50 %."""
+    from bench.design import targets_of
+    from reports.limits import load_limits
+
+    limits = tmp_path / "l.yaml"
+    limits.write_text(LIMITS_OF_EVERY_KIND)
+    assert main(["plan", str(PROCEDURES / "calibration.yaml"), "--limits", str(limits)]) == 0
+    out = capsys.readouterr().out
+    rows = {line.split()[0]: line for line in out.splitlines() if line.startswith("  ") and line.split()}
+    assert "below 4:1" in rows["accel.scale_factor.x"] and "below 4:1" not in rows["gyro.scale_factor.x"]
+    assert "no TUR: one-sided limit on a signed quantity" in rows["gyro.g_sensitivity.x"]
+    assert "not predicted: the budget covers K, b and G" in rows["gyro.scale_factor_asymmetry.z"]
+    assert "simple: a unit at a limit is passed or failed wrongly with 50 % each" in out and "TUR (half-tolerance / 2u)" in out
+    targets = targets_of(load_limits(limits), 4.0, {"accel": 23, "gyro": 80})
+    assert "gyro.scale_factor.x" in targets.sigma and not any("asymmetry" in n or "g_sensitivity" in n for n in targets.sigma)
+
+
 def test_the_noise_analysis_budget_is_printed_and_shrinks_as_a_longer_record_should(capsys):
     from analysis.noise_terms import predicted_term_sigmas
 
