@@ -193,3 +193,10 @@ def fit_linearity(steps: list[StepMeans], full_g: bool = False) -> tuple[TriadLi
     gyro = fit_triad_linearity("gyro", stack(steps, "omega_ref"), stack(steps, "force_ref"), stack(steps, "gyro"),
                                stack(steps, "time"), full_g=full_g, session=[s.session for s in steps])
     return accel, gyro
+
+
+def not_estimated_linearity(sensor: str, reason: str) -> TriadLinearity:
+    """A triad whose asymmetry and nonlinearity nothing determines, each named with ``reason``."""
+    return TriadLinearity((None, None, None), tuple(
+        NotEstimated(f"{sensor}.{q}.{a}", f"{sensor} {a} {q.replace('_', ' ')}", q, (i,), 0.0, reason)
+        for i, a in enumerate(_AXES) for q in QUANTITIES))

@@ -520,6 +520,17 @@ def _print_calibrations(results) -> None:
 
 def cmd_analyze(args) -> int:
     path = Path(args.input)
+    if args.sections is not None:  # a table-less session (docs/tableless.md)
+        from bench.tableless_session import analyze_session
+
+        if path.suffix.lower() != ".csv":
+            raise BenchError(f"{path}: --sections goes with a session's recording CSV")
+        if args.rate is None:
+            raise BenchError("--rate HZ: the session's sample rate is needed (its CSV has no time column)")
+        return _report_calibrations(path, lambda progress: [analyze_session(
+            path, args.sections, args.rate, args.dut, args.out, args.gyro_unit, args.accel_unit, args.gravity, args.latitude,
+            args.height, args.noise, report=lambda text: print(text, file=sys.stderr if text.startswith("warning") else sys.stdout),
+            progress=progress)], args.quiet)
     if path.suffix.lower() == ".csv":
         from bench.recording import analyze_recording
 
@@ -532,6 +543,26 @@ def cmd_analyze(args) -> int:
     code = _calibrate_run(path, args.out, args.full_g, args.quiet)
     _to_database(args.db, path)
     return code
+
+
+def cmd_convert(args) -> int:
+    from bench import __version__
+    from common.files import create_new, json_text
+    from reports.calibration_file import FORMAT
+    from reports.imucal_file import from_imucal, read_json, to_imucal
+
+    doc = read_json(args.input)
+    if not isinstance(doc, dict):
+        raise BenchError(f"{args.input}: not a calibration (a JSON object)")
+    if doc.get("format") == FORMAT:
+        out, what = to_imucal(doc), "imucal's Ferraris calibration JSON"
+    elif "cal_type" in doc:
+        out, what = from_imucal(doc, args.dut, __version__), "calibration.json"
+    else:
+        raise BenchError(f"{args.input}: neither a calibration.json ({FORMAT}) nor an imucal calibration (cal_type)")
+    create_new(args.output, json_text(out).encode("utf-8"))
+    print(f"{args.input} -> {args.output} ({what})")
+    return EXIT_OK
 
 
 def cmd_export(args) -> int:
@@ -837,6 +868,12 @@ def build_parser() -> argparse.ArgumentParser:
     analyze.add_argument("--latitude", type=float, help="CSV only: site latitude, deg (checks the reference's gravity)")
     analyze.add_argument("--height", type=float, default=0.0, help="CSV only: site height, m")
     analyze.add_argument("--dut", default="recording", help="CSV only: the DUT serial (default: 'recording')")
+    analyze.add_argument("--sections", help="a table-less session's section list (YAML or imucal's JSON; docs/tableless.md)")
+    analyze.add_argument("--rate", type=float, help="with --sections: the samples' rate, Hz")
+    analyze.add_argument("--gyro-unit", default="deg/s", help="with --sections: the CSV's gyro unit (default deg/s)")
+    analyze.add_argument("--accel-unit", default="m/s^2", help="with --sections: the CSV's accelerometer unit (default m/s^2)")
+    analyze.add_argument("--gravity", type=float, help="with --sections: local gravity, m/s^2 (or --latitude and --height)")
+    analyze.add_argument("--noise", help="with --sections: the unit's noise.json (bench noise of a static recording)")
     analyze.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     db_option(analyze)
     analyze.set_defaults(func=cmd_analyze)
@@ -870,6 +907,12 @@ def build_parser() -> argparse.ArgumentParser:
     noise.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     db_option(noise)
     noise.set_defaults(func=cmd_noise)
+
+    convert = sub.add_parser("convert", help="a calibration.json as imucal's calibration JSON, or back (docs/tableless.md)")
+    convert.add_argument("input", help="calibration.json, or an imucal calibration JSON")
+    convert.add_argument("output", help="the file to write (never replaced)")
+    convert.add_argument("--dut", default="imucal", help="from imucal: the DUT serial to name (default: 'imucal')")
+    convert.set_defaults(func=cmd_convert)
 
     export = sub.add_parser("export", help="write one IMU of a run as a recording CSV (docs/csv-import.md)")
     export.add_argument("run")

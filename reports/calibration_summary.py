@@ -66,6 +66,10 @@ def linearity_rows(linearity: dict | None, reasons: dict[str, str]) -> list[tupl
     """Rows as :func:`summary_rows` gives them of calibration.json's ``linearity`` block
     (``reasons``: {label: why} of what was not estimated), ppm."""
     rows = []
+    blocks = [b for b in (linearity or {}).values() if isinstance(b, dict)]
+    if blocks and all(v is None for b in blocks for v in b["asymmetry"] + b["nonlinearity"]):
+        why = {r for name, r in reasons.items() if "asymmetry" in name or "nonlinearity" in name}
+        return [("scale factor asymmetry, nonlinearity", "not estimated", f"({'; '.join(sorted(why)) or 'not determined'})")]
     for key, triad, unit, factor in (("accelerometer", "accel", "g", 1 / _G0), ("gyroscope", "gyro", "deg/s", 1 / _D)):
         block = (linearity or {}).get(key)
         if block is None:
@@ -90,8 +94,13 @@ def format_summary(title: str, cal: Calibration, residuals: Residuals | None = N
     reasons = {n["label"]: n["reason"] for n in document.get("not_estimated", [])}
     rows = summary_rows(cal) + linearity_rows(document.get("linearity"), reasons)
     width = max(len(r[0]) for r in rows)
-    lines = [title, f"  {cal.n_static} static positions, {cal.n_dynamic} rate plateaus; "
-             f"error correlation time: accel {_tau(cal.accelerometer.tau)}, gyro {_tau(cal.gyroscope.tau)}"]
+    session = document.get("session")
+    if session:  # a table-less session (analysis/tableless.py)
+        lines = [title, f"  {cal.n_static} static sections, {cal.n_dynamic} rotations (a table-less session); "
+                 f"gravity {session['gravity_m_s2']:.5f} m/s^2"]
+    else:
+        lines = [title, f"  {cal.n_static} static positions, {cal.n_dynamic} rate plateaus; "
+                 f"error correlation time: accel {_tau(cal.accelerometer.tau)}, gyro {_tau(cal.gyroscope.tau)}"]
     lines += [f"  {note}" for note in thermal_notes(thermal)]
     lines += [f"  {note}" for note in session_notes(session_document(cal))]
     if cal.not_estimated:
