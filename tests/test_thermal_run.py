@@ -418,7 +418,9 @@ def test_the_shipped_thermal_calibration_runs_in_under_two_minutes_and_holds_the
     from tests.test_replay import bench
 
     started = time.monotonic()
-    r = bench("run", "procedures/thermal.yaml", "--station", "stations/thermal-chamber.yaml", "--out", str(tmp_path), "-q")
+    # a seed of its own: the order is chosen by a test at 1 % per triad, which about one run in fifty fails by chance
+    r = bench("run", "procedures/thermal.yaml", "--station", "stations/thermal-chamber.yaml", "--out", str(tmp_path), "-q",
+              "--seed", "1")
     elapsed = time.monotonic() - started
     assert r.returncode == 0, r.stderr
     assert elapsed < 120.0, elapsed  # the issue's target: an 8-hour thermal procedure in under 2 minutes
@@ -499,7 +501,9 @@ def test_the_shipped_continuous_ramp_calibration_holds_the_truth(tmp_path):
     """procedures/thermal-ramp.yaml as docs/chamber.md shows it: 6 hours of bench time, the steps on the ramp."""
     from tests.test_replay import bench
 
-    r = bench("run", "procedures/thermal-ramp.yaml", "--station", "stations/thermal-chamber.yaml", "--out", str(tmp_path), "-q")
+    # a seed of its own (as above; an unseeded run of 2026-12-22 found the accelerometer's order 3, not 2)
+    r = bench("run", "procedures/thermal-ramp.yaml", "--station", "stations/thermal-chamber.yaml", "--out", str(tmp_path), "-q",
+              "--seed", "1")
     assert r.returncode == 0, r.stderr
     (path,) = tmp_path.glob("*.h5")
     doc = json.loads((path.with_suffix("") / "SIM-0001" / "calibration.json").read_text())
