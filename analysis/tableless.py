@@ -134,9 +134,9 @@ def _fit_static(sensor: str, rows, targets: np.ndarray, covariances: list[np.nda
     return fits, (chi2, dof)
 
 
-def _triad(rows, fits, dropped, with_g: bool, matrix=None, matrix_sigma=None) -> TriadCalibration:
-    k = np.eye(3) if matrix is None else matrix
-    ks = np.full((3, 3), np.nan) if matrix_sigma is None else matrix_sigma
+def _triad(rows, fits, dropped, with_g: bool) -> TriadCalibration:
+    """The triad of the static fits (K where fitted, b, diagonal G with ``with_g``); NaN sigmas where not."""
+    k, ks = np.eye(3), np.full((3, 3), np.nan)
     bias, bias_sigma = np.zeros(3), np.full(3, np.nan)
     g, gs = (np.zeros((3, 3)), np.zeros((3, 3))) if with_g else (None, None)
     if with_g:
@@ -193,7 +193,6 @@ def calibrate_tableless(static: list[StaticSection], rotations: list[RotationSec
 
     # gyro: bias and diagonal G from the static sections, the Earth rate's unknown projection an error of each
     rows_g, dropped_g = gyro_design(np.zeros_like(force), force)
-    rows_g = tuple(r for r in rows_g)
     cov_g = [window_covariance(start, end, gyro_noise[i]) + np.eye(len(static)) * EARTH_PER_AXIS ** 2 for i in range(3)]
     fits_g, chi2_g = _fit_static("gyroscope", rows_g, gyro, cov_g, notes)
     static_gyro = _triad(rows_g, fits_g, [d for d in dropped_g if d.field != "matrix"], with_g=True)
