@@ -107,8 +107,6 @@ def document_noise(path: str | Path) -> ImuNoise:
 
 
 NOT_PREDICTED = "the budget covers K, b and G at one temperature (not the scale factors' shape or temperature terms)"
-# the calibration's measurements it has no prediction for (group names after the triad, their _sigma groups too)
-UNPREDICTED = ("scale_factor_asymmetry", "scale_factor_nonlinearity", "bias_temperature", "scale_factor_temperature")
 
 
 def over_temperature(plan: Plan) -> str:

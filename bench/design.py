@@ -39,7 +39,7 @@ import numpy as np
 
 from analysis.deterministic import NotEnoughData
 from analysis.uncertainty_budget import UncertaintyBudget, predict_calibration
-from bench.budget import UNPREDICTED, ImuNoise
+from bench.budget import ImuNoise
 from bench.coverage import plan_steps
 from bench.plan import Plan, compile_plan
 from bench.procedure import PositionSpec, Procedure, PromptSpec, RateSpec, WaitSpec
@@ -73,8 +73,6 @@ def targets_of(limits: Limits, target_tur: float, dof: dict[str, int]) -> Target
         if limit.analysis != "calibration" or "residual" in limit.name:
             continue
         group, member = limit.name.rsplit(".", 1)
-        if group.split(".", 1)[1].startswith(UNPREDICTED):  # the budget has no prediction to design them with
-            continue
         if group.endswith("_sigma"):
             if limit.high is None:
                 continue
@@ -216,6 +214,8 @@ class Designer:
             targets = targets_of(self.limits, self.target_tur, dof)
             reasons.update(targets.reason)
             for name, target in targets.sigma.items():
+                if name not in budget.sigma and name not in budget.not_determined:
+                    continue  # a quantity the budget has no prediction of (the scale factors' shape): no target to design for
                 sigma = budget.sigma.get(name, math.inf)  # not determined: never meets a target
                 worst[name] = max(worst.get(name, 0.0), sigma / target)
         return Evaluation(design, plan, budgets, worst, all(v <= 1.0 for v in worst.values()), reasons)

@@ -163,7 +163,11 @@ def test_every_kind_of_limit_gets_its_word_in_the_plan_and_the_design(capsys, tm
     """A ratio below 4:1 is flagged; a one-sided limit on a signed quantity has no ratio and says so; a
     limit the budget cannot predict (the scale factors' shape) says so and sets no design target; the
     simple rule's risk at a limit is 50 %."""
-    from bench.design import targets_of
+    from bench.budget import noise_models
+    from bench.design import Design, Designer, targets_of
+    from bench.plan import compile_plan
+    from bench.procedure import load_procedure
+    from bench.station import load_station
     from reports.limits import load_limits
 
     limits = tmp_path / "l.yaml"
@@ -176,7 +180,10 @@ def test_every_kind_of_limit_gets_its_word_in_the_plan_and_the_design(capsys, tm
     assert "not predicted: the budget covers K, b and G" in rows["gyro.scale_factor_asymmetry.z"]
     assert "simple: a unit at a limit is passed or failed wrongly with 50 % each" in out and "TUR (half-tolerance / 2u)" in out
     targets = targets_of(load_limits(limits), 4.0, {"accel": 23, "gyro": 80})
-    assert "gyro.scale_factor.x" in targets.sigma and not any("asymmetry" in n or "g_sensitivity" in n for n in targets.sigma)
+    assert "gyro.scale_factor.x" in targets.sigma and not any("g_sensitivity" in n for n in targets.sigma)
+    plan = compile_plan(load_procedure(PROCEDURES / "calibration.yaml"), load_station())
+    evaluation = Designer(plan.procedure, plan.station, noise_models(plan, None), load_limits(limits), 4.0).evaluate(Design())
+    assert "gyro.scale_factor.x" in evaluation.worst and not any("asymmetry" in n for n in evaluation.worst)
 
 
 def test_the_noise_analysis_budget_is_printed_and_shrinks_as_a_longer_record_should(capsys):
