@@ -48,7 +48,7 @@ as in the method). Pure numpy/scipy.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.stats import chi2 as chi2_dist
@@ -234,11 +234,7 @@ def calibrate_tableless(static: list[StaticSection], rotations: list[RotationSec
         weights = 1.0 / np.array(variances)
         k[:, j] = np.sum(weights * np.array(estimates), axis=0) / weights.sum(axis=0)
         ks[:, j] = np.sqrt(1.0 / weights.sum(axis=0))
-    gyro_cal = TriadCalibration(matrix=k, bias=static_gyro.bias, matrix_sigma=ks, bias_sigma=static_gyro.bias_sigma,
-                                g_sensitivity=static_gyro.g_sensitivity, g_sensitivity_sigma=static_gyro.g_sensitivity_sigma,
-                                parameters=static_gyro.parameters, covariances=static_gyro.covariances,
-                                n_equations=static_gyro.n_equations,
-                                not_estimated=static_gyro.not_estimated + tuple(dropped_k))
+    gyro_cal = replace(static_gyro, matrix=k, matrix_sigma=ks, not_estimated=static_gyro.not_estimated + tuple(dropped_k))
     notes.append(f"gyro bias includes the Earth rate's projection (heading unknown): +-{math.degrees(EARTH_PER_AXIS) * 3600:.1f} "
                  "deg/h per axis is in its sigma")
     n_rot = sum(len(v) for v in columns.values())

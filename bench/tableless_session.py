@@ -171,6 +171,7 @@ def analyze_session(csv_path, sections_path, rate_hz: float, dut: str, out_dir=N
     from bench.budget import document_noise
     from common.names import check_serial
     from bench.progress import Phases
+    from bench.recording import check_site
     from reports.calibration_file import calibration_document, with_linearity, write_calibration
 
     progress = progress or Phases.silent()
@@ -178,8 +179,7 @@ def analyze_session(csv_path, sections_path, rate_hz: float, dut: str, out_dir=N
     if gravity is None:
         if latitude_deg is None:
             raise BenchError("give the local gravity (--gravity 9.81) or the site (--latitude DEG [--height M])")
-        if not (math.isfinite(latitude_deg) and -90 <= latitude_deg <= 90 and math.isfinite(height_m)):
-            raise BenchError(f"--latitude {latitude_deg}, --height {height_m}: expected degrees -90..90 and metres")
+        check_site(str(csv_path), latitude_deg, height_m)
         gravity = normal_gravity(math.radians(latitude_deg), height_m)
     if not (math.isfinite(gravity) and 9.7 < gravity < 9.9):
         raise BenchError(f"--gravity {gravity}: expected the local gravity, 9.7 to 9.9 m/s^2")

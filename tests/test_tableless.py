@@ -175,6 +175,8 @@ def test_what_a_session_needs_is_asked_for(tmp_path, capsys):
     assert "--rate HZ" in capsys.readouterr().err
     assert main(["analyze", str(CSV), "--sections", str(SECTIONS), "--rate", "102.4"]) == 2
     assert "give the local gravity" in capsys.readouterr().err
+    assert main(["analyze", str(CSV), "--sections", str(SECTIONS), "--rate", "102.4", "--latitude", "nan"]) == 2
+    assert "--latitude: nan deg is not a latitude" in capsys.readouterr().err
     bad = tmp_path / "bad.csv"
     bad.write_text("gyr_x,gyr_y,gyr_z,acc_x,acc_y,acc_z\n0,0,0,0,0,nan\n")
     assert main(["analyze", str(bad), "--sections", str(SECTIONS), "--rate", "102.4", "--gravity", "9.81"]) == 2
