@@ -90,9 +90,14 @@ def study(connection, limits_name: str | None = None, pattern: str = "*", by: st
 
     # a unit counts for the group of its first record in the first-pass yield, of its last in the final yield
     firsts, lasts = [v[0] for v in by_unit.values()], [v[-1] for v in by_unit.values()]
-    first_pass, final = sum(r.outcome == "pass" for r in firsts), sum(r.outcome == "pass" for r in lasts)
+
+    def unit_passed(r) -> bool:
+        return r.outcome == "pass"
+
+    overall = _yield(firsts, lasts, unit_passed)
+    first_pass, final = overall["first_pass"], overall["final"]
     group_yield = {key: _yield([r for r in firsts if group_of(r) == key], [r for r in lasts if group_of(r) == key],
-                               lambda r: r.outcome == "pass")
+                               unit_passed)
                    for key in sorted({group_of(r) for r in firsts + lasts})}
 
     chosen = {r.record_id for r in current.values()}
